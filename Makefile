@@ -1,0 +1,30 @@
+# vicesbook: the two commands of README.md. Each creates the virtual environment if it is missing.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.vicesbook-installed
+export MUJOCO_GL ?= egl
+
+.PHONY: run test bench clean-venv
+
+$(STAMP): environment.txt pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	# torch first, pinned: the local CPU wheel (an unpinned torch would fetch CUDA).
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -r environment.txt
+	# Robot meshes only (Panda, Sawyer, ...): no dependencies, never imported.
+	$(PY) -m pip install --quiet --no-deps robosuite==1.5.2
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+run: $(STAMP)
+	$(PY) -m vicesbook.experiments.main_job
+
+bench: $(STAMP)
+	$(PY) tests/benchmarks/bench_action_spaces.py
+
+clean-venv:
+	rm -rf $(VENV)

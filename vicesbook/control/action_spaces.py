@@ -1,0 +1,487 @@
+"""The paper's eight action spaces: named action fields -> physical targets and gains -> torques.
+
+Policies act in ``[-1, 1]^dim`` at 20 Hz. Each :class:`ActionSpace` names the slices of the action
+(:class:`Field`: name, size, physical range, unit, linear or log scale), maps them to physical
+targets and gains, interpolates those linearly over the physics substeps between two actions, and
+at every substep turns them into joint torques with a pure control law from
+:mod:`vicesbook.control.joint` or :mod:`vicesbook.control.operational`.
+
+Action entries outside ``[-1, 1]`` are clipped to it (a Gaussian policy samples beyond the box);
+a wrong shape, NaN or inf raises. Pose deltas are relative to the *measured* pose when the action
+arrives (``p_goal = p + dp``, ``R_goal = exp([dr]x) R``, ``q_goal = q + dq``), as in the paper
+("the difference between current and desired position can be used as action space").
+
+The stiffness presets (all critically damped, zeta = 1, kd = 2 sqrt(kp)):
+
+=========== ========================= ==========================================================
+name        kp (position, orientation) why
+=========== ========================= ==========================================================
+ee_low      10 1/s^2                  the bottom of VICES's stiffness range
+ee_medium   150 1/s^2                 VICES's initial stiffness in the paper's lineage config
+ee_high     300 1/s^2                 the top of VICES's stiffness range
+=========== ========================= ==========================================================
+
+Because the law is scaled by Lambda, kp is an acceleration per metre (per radian): the
+closed loop is ``xddot = kp e - kd xdot`` on every axis, on every robot. The presets sit inside
+VICES's range, so a VICES policy can reproduce each of them exactly and the comparison isolates
+"fixed" against "variable". The force for a 5 cm error is ``Lambda kp 0.05 m``: a few newtons at
+ee_low, tens at ee_medium (see notebook 01 for Lambda's values on each robot).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from vicesbook.control import joint, operational
+from vicesbook.control.interpolation import linear_schedule, rotate_quat, slerp_schedule
+from vicesbook.control.state import RobotState
+
+N_SUBSTEPS = 25  # physics steps of 2 ms per 50 ms (20 Hz) policy step, paper section V
+
+
+@dataclass(frozen=True)
+class Field:
+    """One named slice of the action vector and its physical meaning.
+
+    ``scale="linear"``: value = low + (a + 1) / 2 (high - low).
+    ``scale="log"``: value = exp(log low + (a + 1) / 2 (log high - log low)), so equal action
+    steps are equal stiffness *ratios* (a = 0 gives the geometric mean sqrt(low high)).
+    """
+
+    name: str
+    low: np.ndarray
+    high: np.ndarray
+    unit: str
+    scale: str = "linear"
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "low", np.atleast_1d(np.asarray(self.low, dtype=float)))
+        object.__setattr__(self, "high", np.atleast_1d(np.asarray(self.high, dtype=float)))
+        if self.low.shape != self.high.shape:
+            raise ValueError(f"field {self.name!r}: low and high differ in shape")
+        if self.scale not in ("linear", "log"):
+            raise ValueError(f"field {self.name!r}: unknown scale {self.scale!r}; choose linear, log")
+        if self.scale == "log" and np.any(self.low <= 0):
+            raise ValueError(f"field {self.name!r}: a log scale needs low > 0")
+
+    @property
+    def size(self) -> int:
+        return self.low.size
+
+    def to_physical(self, a: np.ndarray) -> np.ndarray:
+        """Map normalised actions in [-1, 1] to physical values."""
+        u = 0.5 * (np.asarray(a, dtype=float) + 1.0)
+        if self.scale == "log":
+            return np.exp(np.log(self.low) + u * (np.log(self.high) - np.log(self.low)))
+        return self.low + u * (self.high - self.low)
+
+    def to_action(self, value: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_physical` (values outside the range map outside [-1, 1])."""
+        value = np.broadcast_to(np.asarray(value, dtype=float), self.low.shape)
+        if self.scale == "log":
+            u = (np.log(value) - np.log(self.low)) / (np.log(self.high) - np.log(self.low))
+        else:
+            u = (value - self.low) / (self.high - self.low)
+        return 2.0 * u - 1.0
+
+
+def _check_config(cls, overrides: dict):
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(unknown)} for {cls.__name__}; "
+                         f"valid options: {', '.join(names)}")
+    return cls(**overrides)
+
+
+class ActionSpace:
+    """Base class. Subclasses define ``name``, ``fields`` and the plan / torque methods.
+
+    Life cycle: ``reset(state)`` at the start of an episode; then per policy step
+    ``plan(action, state)`` once (substep 0), and ``torque(k, state)`` at every substep
+    ``k = 0..n_substeps-1``.
+    """
+
+    name: ClassVar[str]
+    fields: tuple[Field, ...]
+
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS) -> None:
+        if n_substeps < 1:
+            raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
+        self.n_substeps = n_substeps
+        self.n_joints = home.q.size
+        self.home = home
+
+    # --- layout -------------------------------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        return sum(f.size for f in self.fields)
+
+    @property
+    def layout(self) -> dict[str, slice]:
+        """Field name -> slice of the action vector."""
+        out, start = {}, 0
+        for f in self.fields:
+            out[f.name] = slice(start, start + f.size)
+            start += f.size
+        return out
+
+    def field(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"action space {self.name!r} has no field {name!r}; "
+                       f"its fields: {', '.join(f.name for f in self.fields)}")
+
+    def validate(self, action) -> np.ndarray:
+        """Check shape and finiteness; clip to [-1, 1] (documented behaviour)."""
+        a = np.asarray(action, dtype=float)
+        if a.shape != (self.dim,):
+            raise ValueError(f"action space {self.name!r} expects an action of shape "
+                             f"({self.dim},) = {self.describe_layout()}; got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            bad = [f.name for f, s in zip(self.fields, self.layout.values())
+                   if not np.all(np.isfinite(a[s]))]
+            raise ValueError(f"action for {self.name!r} contains NaN or inf in field(s) "
+                             f"{', '.join(bad)}")
+        return np.clip(a, -1.0, 1.0)
+
+    def describe_layout(self) -> str:
+        return " + ".join(f"{f.name}[{f.size}]" for f in self.fields)
+
+    def decode(self, action) -> dict[str, np.ndarray]:
+        """Validated action -> {field name: physical value}."""
+        a = self.validate(action)
+        return {f.name: f.to_physical(a[s]) for f, s in zip(self.fields, self.layout.values())}
+
+    def encode(self, **values) -> np.ndarray:
+        """Physical values per field -> normalised action (omitted fields: their zero action)."""
+        unknown = set(values) - {f.name for f in self.fields}
+        if unknown:
+            raise ValueError(f"unknown field(s) {', '.join(sorted(unknown))} for {self.name!r}; "
+                             f"its fields: {', '.join(f.name for f in self.fields)}")
+        parts = [f.to_action(values[f.name]) if f.name in values else np.zeros(f.size)
+                 for f in self.fields]
+        return np.concatenate(parts)
+
+    def zero_action(self) -> np.ndarray:
+        return np.zeros(self.dim)
+
+    # --- control ------------------------------------------------------------------------------
+    def reset(self, state: RobotState) -> None:
+        raise NotImplementedError
+
+    def plan(self, action, state: RobotState) -> None:
+        raise NotImplementedError
+
+    def torque(self, k: int, state: RobotState) -> np.ndarray:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"<ActionSpace {self.name}: {self.describe_layout()}>"
+
+
+# ------------------------------------------------------------------------------------------------
+# Joint torque
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JointTorqueConfig:
+    """Options of ``joint_torque``.
+
+    Attributes:
+        fraction: per-joint range of tau_des as a fraction of the actuator limit (dimensionless);
+            default (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1), the VICES lineage's torque ranges.
+    """
+
+    fraction: tuple[float, ...] = (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1)
+
+
+class JointTorque(ActionSpace):
+    """``joint_torque``: tau = tau_des + h (paper eq. 2). Field ``torque`` [n], N m."""
+
+    name = "joint_torque"
+
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
+        super().__init__(home, n_substeps)
+        self.config = _check_config(JointTorqueConfig, options)
+        limit = np.asarray(self.config.fraction) * home.torque_limit
+        self.fields = (Field("torque", -limit, limit, "N m", doc="torque added to gravity/Coriolis"),)
+
+    def reset(self, state: RobotState) -> None:
+        self._prev = np.zeros(self.n_joints)
+        self._tau = np.zeros((self.n_substeps, self.n_joints))
+
+    def plan(self, action, state: RobotState) -> None:
+        tau_des = self.decode(action)["torque"]
+        self._tau = linear_schedule(self._prev, tau_des, self.n_substeps)
+        self._prev = tau_des
+
+    def torque(self, k: int, state: RobotState) -> np.ndarray:
+        return joint.joint_torque(state, self._tau[k])
+
+
+# ------------------------------------------------------------------------------------------------
+# Joint velocity
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JointVelocityConfig:
+    """Options of ``joint_velocity``.
+
+    Attributes:
+        max_velocity: |qdot_des| range, rad/s (1.0: within both arms' rated joint speeds).
+        time_constant: velocity-loop time constant T, s. The gains are
+            ``kv_i = M_ii(q_home) / T`` (N m s/rad), so each joint reaches 63 % of a velocity step
+            in about T at the home pose, whatever the arm's link inertias are.
+    """
+
+    max_velocity: float = 1.0
+    time_constant: float = 0.05
+
+
+class JointVelocity(ActionSpace):
+    """``joint_velocity``: tau = kv (qdot_des - qdot) + h (paper eq. 3). Field ``velocity`` [n]."""
+
+    name = "joint_velocity"
+
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
+        super().__init__(home, n_substeps)
+        self.config = _check_config(JointVelocityConfig, options)
+        v = self.config.max_velocity * np.ones(self.n_joints)
+        self.fields = (Field("velocity", -v, v, "rad/s", doc="desired joint velocity"),)
+        self.kv = np.diag(home.mass_matrix) / self.config.time_constant  # N m s/rad
+
+    def reset(self, state: RobotState) -> None:
+        self._prev = np.zeros(self.n_joints)
+        self._qdot = np.zeros((self.n_substeps, self.n_joints))
+
+    def plan(self, action, state: RobotState) -> None:
+        qdot_des = self.decode(action)["velocity"]
+        self._qdot = linear_schedule(self._prev, qdot_des, self.n_substeps)
+        self._prev = qdot_des
+
+    def torque(self, k: int, state: RobotState) -> np.ndarray:
+        return joint.joint_velocity(state, self._qdot[k], self.kv)
+
+
+# ------------------------------------------------------------------------------------------------
+# Joint position / joint impedance (same law, paper eq. 4)
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JointImpedanceConfig:
+    """Options of ``joint_position`` and ``joint_impedance``.
+
+    Attributes:
+        max_delta: |q_des - q| per action, rad (0.2: the VICES lineage's joint delta).
+        kp: fixed stiffness of ``joint_position``, 1/s^2 (50: robosuite's joint-position default).
+        kp_min, kp_max: per-joint stiffness range of ``joint_impedance``, 1/s^2 (VICES lineage).
+        damping_ratio_max: upper end of the damping-ratio range [0, max] (2.0, VICES lineage).
+    """
+
+    max_delta: float = 0.2
+    kp: float = 50.0
+    kp_min: tuple[float, ...] = (10.0, 10.0, 10.0, 10.0, 10.0, 1.0, 1.0)
+    kp_max: tuple[float, ...] = (100.0, 100.0, 100.0, 100.0, 50.0, 30.0, 10.0)
+    damping_ratio_max: float = 2.0
+
+
+class JointPosition(ActionSpace):
+    """``joint_position``: tau = M [kp (q_des - q) - kd qdot] + h, fixed kp, kd = 2 sqrt(kp).
+
+    Field ``delta_q`` [n], rad.
+    """
+
+    name = "joint_position"
+    variable = False
+
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
+        super().__init__(home, n_substeps)
+        self.config = c = _check_config(JointImpedanceConfig, options)
+        d = c.max_delta * np.ones(self.n_joints)
+        fields = [Field("delta_q", -d, d, "rad", doc="q_des - q")]
+        if self.variable:
+            fields += [
+                Field("stiffness", c.kp_min, c.kp_max, "1/s^2", "log", "kp per joint"),
+                Field("damping_ratio", np.zeros(self.n_joints),
+                      c.damping_ratio_max * np.ones(self.n_joints), "1", doc="kd = 2 zeta sqrt(kp)"),
+            ]
+        self.fields = tuple(fields)
+        self._kp_fixed = c.kp * np.ones(self.n_joints)
+
+    def _gains(self, values: dict) -> tuple[np.ndarray, np.ndarray]:
+        return self._kp_fixed, np.ones(self.n_joints)
+
+    def reset(self, state: RobotState) -> None:
+        kp, zeta = self._gains(self.decode(self.zero_action()))
+        self._prev = (state.q.copy(), kp, zeta)
+        n = self.n_substeps
+        self._q, self._kp = np.tile(state.q, (n, 1)), np.tile(kp, (n, 1))
+        self._kd = 2.0 * np.tile(zeta, (n, 1)) * np.sqrt(self._kp)
+
+    def plan(self, action, state: RobotState) -> None:
+        values = self.decode(action)
+        q_goal = state.q + values["delta_q"]
+        kp, zeta = self._gains(values)
+        q0, kp0, zeta0 = self._prev
+        n = self.n_substeps
+        self._q = linear_schedule(q0, q_goal, n)
+        self._kp = linear_schedule(kp0, kp, n)
+        self._kd = 2.0 * linear_schedule(zeta0, zeta, n) * np.sqrt(self._kp)
+        self._prev = (q_goal, kp, zeta)
+
+    def torque(self, k: int, state: RobotState) -> np.ndarray:
+        return joint.joint_impedance(state, self._q[k], self._kp[k], self._kd[k])
+
+
+class JointImpedance(JointPosition):
+    """``joint_impedance``: the joint-position law with kp and damping ratio from the policy.
+
+    Fields ``delta_q`` [n] rad, ``stiffness`` [n] 1/s^2 (log scale), ``damping_ratio`` [n].
+    """
+
+    name = "joint_impedance"
+    variable = True
+
+    def _gains(self, values: dict) -> tuple[np.ndarray, np.ndarray]:
+        return values["stiffness"], values["damping_ratio"]
+
+
+# ------------------------------------------------------------------------------------------------
+# End-effector impedance: fixed presets and VICES
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EEImpedanceConfig:
+    """Options of the end-effector spaces (``ee_low``, ``ee_medium``, ``ee_high``, ``vices``).
+
+    Attributes:
+        max_delta_pos: |dp| per axis per action, m (0.05, VICES lineage).
+        max_delta_ori: |dr| per axis per action, rad (0.2, VICES lineage).
+        kp: fixed stiffness for the presets, 1/s^2 (None: the preset's value).
+        kp_min, kp_max: VICES stiffness range, 1/s^2 (10, 300: VICES lineage).
+        damping_ratio_max: VICES damping-ratio range [0, max] (2.0, VICES lineage).
+        posture: add the null-space posture term pulling towards the home pose (True).
+        posture_kp: its stiffness, 1/s^2 (10, VICES lineage nullspace gain).
+    """
+
+    max_delta_pos: float = 0.05
+    max_delta_ori: float = 0.2
+    kp: float | None = None
+    kp_min: float = 10.0
+    kp_max: float = 300.0
+    damping_ratio_max: float = 2.0
+    posture: bool = True
+    posture_kp: float = 10.0
+
+
+class EEImpedance(ActionSpace):
+    """End-effector impedance with fixed gains (paper eq. 5). Fields ``delta_pos`` [3] m and
+    ``delta_ori`` [3] rad (world-frame rotation vector)."""
+
+    name = "ee_medium"
+    preset_kp: ClassVar[float] = 150.0
+    variable: ClassVar[bool] = False
+
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
+        super().__init__(home, n_substeps)
+        self.config = c = _check_config(EEImpedanceConfig, options)
+        dp, dr = c.max_delta_pos * np.ones(3), c.max_delta_ori * np.ones(3)
+        fields = [Field("delta_pos", -dp, dp, "m", doc="p_goal - p, world frame"),
+                  Field("delta_ori", -dr, dr, "rad", doc="R_goal (-) R, world-frame rotation vector")]
+        if self.variable:
+            fields += [
+                Field("stiffness", c.kp_min * np.ones(6), c.kp_max * np.ones(6), "1/s^2", "log",
+                      "kp per axis: x y z rx ry rz"),
+                Field("damping_ratio", np.zeros(6), c.damping_ratio_max * np.ones(6), "1",
+                      doc="kd = 2 zeta sqrt(kp) per axis"),
+            ]
+        self.fields = tuple(fields)
+        kp = self.preset_kp if c.kp is None else c.kp
+        self._kp_fixed = kp * np.ones(6)
+        self.posture = operational.Posture(home.q.copy(), c.posture_kp) if c.posture else None
+
+    def _gains(self, values: dict) -> tuple[np.ndarray, np.ndarray]:
+        return self._kp_fixed, np.ones(6)
+
+    def reset(self, state: RobotState) -> None:
+        kp, zeta = self._gains(self.decode(self.zero_action()))
+        n = self.n_substeps
+        self._prev = (state.ee_pos_world.copy(), state.ee_quat_world.copy(), kp, zeta)
+        self._pos = np.tile(state.ee_pos_world, (n, 1))
+        self._quat = np.tile(state.ee_quat_world, (n, 1))
+        self._kp = np.tile(kp, (n, 1))
+        self._kd = 2.0 * np.tile(zeta, (n, 1)) * np.sqrt(self._kp)
+
+    def plan(self, action, state: RobotState) -> None:
+        values = self.decode(action)
+        pos_goal = state.ee_pos_world + values["delta_pos"]
+        quat_goal = rotate_quat(values["delta_ori"], state.ee_quat_world)
+        self.set_goal(pos_goal, quat_goal, *self._gains(values))
+
+    def set_goal(self, pos_goal: np.ndarray, quat_goal: np.ndarray, kp: np.ndarray,
+                 zeta: np.ndarray) -> None:
+        """Interpolate from the previous goal and gains to these (absolute, world frame)."""
+        p0, q0, kp0, zeta0 = self._prev
+        n = self.n_substeps
+        self._pos = linear_schedule(p0, pos_goal, n)
+        self._quat = slerp_schedule(q0, quat_goal, n)
+        self._kp = linear_schedule(kp0, kp, n)
+        self._kd = 2.0 * linear_schedule(zeta0, zeta, n) * np.sqrt(self._kp)
+        self._prev = (np.asarray(pos_goal, float).copy(), self._quat[-1].copy(), kp, zeta)
+
+    def torque(self, k: int, state: RobotState) -> np.ndarray:
+        return operational.ee_impedance(state, self._pos[k], self._quat[k], self._kp[k],
+                                        self._kd[k], self.posture)
+
+
+class EELow(EEImpedance):
+    name = "ee_low"
+    preset_kp = 10.0
+
+
+class EEMedium(EEImpedance):
+    name = "ee_medium"
+    preset_kp = 150.0
+
+
+class EEHigh(EEImpedance):
+    name = "ee_high"
+    preset_kp = 300.0
+
+
+class Vices(EEImpedance):
+    """``vices``: end-effector impedance with per-axis stiffness and damping from the policy.
+
+    Fields ``delta_pos`` [3] m, ``delta_ori`` [3] rad, ``stiffness`` [6] 1/s^2 (log scale over
+    [10, 300]; a = 0 gives sqrt(10 * 300) = 54.8), ``damping_ratio`` [6] (linear over [0, 2];
+    a = 0 gives 1, critical damping).
+    """
+
+    name = "vices"
+    variable = True
+
+    def _gains(self, values: dict) -> tuple[np.ndarray, np.ndarray]:
+        return values["stiffness"], values["damping_ratio"]
+
+
+ACTION_SPACES: dict[str, type[ActionSpace]] = {
+    cls.name: cls
+    for cls in (JointTorque, JointVelocity, JointPosition, JointImpedance,
+                EELow, EEMedium, EEHigh, Vices)
+}
+EE_SPACES = ("ee_low", "ee_medium", "ee_high", "vices")
+JOINT_SPACES = ("joint_torque", "joint_velocity", "joint_position", "joint_impedance")
+
+
+def make_action_space(name: str, home: RobotState, n_substeps: int = N_SUBSTEPS,
+                      **options) -> ActionSpace:
+    """Build an action space by name for an arm whose home-pose state is ``home``."""
+    try:
+        cls = ACTION_SPACES[name]
+    except KeyError:
+        raise ValueError(f"unknown action space {name!r}; choose one of "
+                         f"{', '.join(ACTION_SPACES)}") from None
+    return cls(home, n_substeps, **options)

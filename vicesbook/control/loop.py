@@ -1,0 +1,98 @@
+"""The 500 Hz loop: one policy action -> 25 physics substeps of ``mj_step1 -> torque -> mj_step2``.
+
+Splitting each substep at ``mj_step1`` gives the controller fresh kinematics, inertia factor and
+bias forces for the current state at no extra cost (FACTS.md), which dm_control's
+``before_substep`` hook (called before a full ``mj_step``) cannot.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from vicesbook.control.action_spaces import N_SUBSTEPS, ActionSpace, make_action_space
+from vicesbook.control.state import RobotState, StateReader
+from vicesbook.robots.arm import Arm, free_space_model
+
+
+class ArmController:
+    """Runs one action space on one arm of a dm_control ``Physics``.
+
+    Args:
+        physics: the ``mjcf.Physics`` holding the arm.
+        arm: the :class:`~vicesbook.robots.Arm` entity.
+        action_space: an action-space name or instance.
+        n_substeps: physics substeps per policy action (25: 2 ms physics, 50 ms actions).
+        **options: action-space options (see the config dataclasses in ``action_spaces``).
+
+    ``step(action)`` returns False when the physics diverged during the step (MuJoCo's bad-qacc
+    warning fired, or a state became non-finite); the caller should end the episode.
+    """
+
+    def __init__(self, physics, arm: Arm, action_space: str | ActionSpace,
+                 n_substeps: int = N_SUBSTEPS, **options) -> None:
+        self.physics = physics
+        self.arm = arm
+        self.reader = StateReader.for_arm(physics, arm)
+        self._model, self._data = physics.model.ptr, physics.data.ptr
+        acts = physics.bind(arm.actuators)
+        self._ctrl = slice(int(acts.element_id[0]), int(acts.element_id[-1]) + 1)
+        if self._ctrl.stop - self._ctrl.start != len(arm.actuators):
+            raise ValueError("the arm's actuators must be contiguous")
+        self.n_substeps = n_substeps
+        if isinstance(action_space, ActionSpace):
+            if options:
+                raise ValueError("options apply only when the action space is given by name")
+            self.space = action_space
+        else:
+            self.space = make_action_space(action_space, self.home_state(), n_substeps, **options)
+        self.last_state: RobotState | None = None
+
+    def home_state(self) -> RobotState:
+        """The state at the arm's nominal configuration, at rest (restores the current state)."""
+        data = self._data
+        saved = (data.qpos.copy(), data.qvel.copy())
+        self.arm.set_home(self.physics)
+        mujoco.mj_forward(self._model, data)
+        state = self.reader.read(data)
+        data.qpos[:], data.qvel[:] = saved
+        mujoco.mj_forward(self._model, data)
+        return state
+
+    def read_state(self) -> RobotState:
+        """A snapshot of the current state (runs ``mj_forward``; not for the inner loop)."""
+        mujoco.mj_forward(self._model, self._data)
+        return self.reader.read(self._data)
+
+    def reset(self) -> None:
+        """Start an episode from the current physics state: targets = current pose."""
+        self.space.reset(self.read_state())
+
+    def step(self, action) -> bool:
+        """Apply one policy action over ``n_substeps`` physics steps. Returns ``ok``."""
+        action = self.space.validate(action)
+        m, d, space, reader, ctrl = self._model, self._data, self.space, self.reader, self._ctrl
+        warnings_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        for k in range(self.n_substeps):
+            mujoco.mj_step1(m, d)
+            state = reader.read(d)
+            if k == 0:
+                space.plan(action, state)
+            d.ctrl[ctrl] = space.torque(k, state)
+            mujoco.mj_step2(m, d)
+        self.last_state = state
+        diverged = (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
+                    or not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all())
+        return not diverged
+
+
+def free_space_controller(robot: str = "panda", action_space: str = "vices",
+                          tool: str | None = None, **options) -> ArmController:
+    """An :class:`ArmController` for an arm alone in free space, at rest at its home pose."""
+    arm, root = free_space_model(robot, tool)
+    physics = mjcf.Physics.from_mjcf_model(root)
+    arm.set_home(physics)
+    controller = ArmController(physics, arm, action_space, **options)
+    controller.reset()
+    return controller

@@ -1,0 +1,105 @@
+"""End-effector (operational-space) impedance control (paper eq. 5 and VICES).
+
+The law, with a = [a_pos; a_ori] the desired end-effector acceleration::
+
+    a_pos = kp_pos (p_des - p) - kd_pos v
+    a_ori = kp_ori (R_des (-) R) - kd_ori w
+    tau   = J^T Lambda (a - J a_0) + M a_0 + h(q, qdot),     Lambda = (J M^-1 J^T)^-1
+
+``R_des (-) R`` is the rotation vector of ``R_des R^T`` (world frame), ``h`` the gravity and
+Coriolis torques. ``J^T Lambda a`` splits as ``J_pos^T (Lambda a)_pos + J_ori^T (Lambda a)_ori``:
+the paper's ``J_pos^T Lambda_pos [...] + J_ori^T Lambda_ori [...]`` with ``Lambda_pos`` and
+``Lambda_ori`` the position and orientation rows of the full 6x6 Lambda, which dynamically
+decouples the six axes (a straight end-effector path for a position step).
+
+Where it comes from: the torque is ``M qddot + h`` for the joint acceleration that solves the
+inertia-weighted least-squares problem
+
+    min_qddot  1/2 (qddot - a_0)^T M (qddot - a_0)   s.t.   J qddot = a
+
+whose solution is ``qddot = a_0 + M^-1 J^T Lambda (a - J a_0)``. With ``a_0 = 0`` this is the
+classic ``tau = J^T Lambda a + h``. ``a_0 = kp_null (q_0 - q) - kd_null qdot`` is the optional
+null-space posture term: it pulls the redundant (7th) degree of freedom towards the posture
+``q_0`` without any effect on the end-effector acceleration (``J M^-1 (M a_0 - J^T Lambda J a_0)
+= 0``): the dynamically consistent null-space projection of Khatib (1987). The term ``-Jdot qdot``
+is neglected, as in the paper's lineage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from vicesbook.control.joint import saturate
+from vicesbook.control.state import RobotState
+
+CHOLESKY_MINDIAG = 1e-10  # floor for Lambda^-1's Cholesky pivots (keeps singular poses finite)
+
+
+@dataclass(frozen=True)
+class Posture:
+    """Null-space posture target: ``a_0 = kp (q_0 - q) - kd qdot`` (1/s^2, 1/s).
+
+    Defaults: kp = 10 (robosuite vices_iros19 nullspace gain), critically damped kd = 2 sqrt(kp).
+    """
+
+    q0: np.ndarray
+    kp: float = 10.0
+
+    @property
+    def kd(self) -> float:
+        return 2.0 * np.sqrt(self.kp)
+
+
+def orientation_error(quat_goal: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """``R_goal (-) R``: the world-frame rotation vector e with ``exp([e]x) R = R_goal``, rad.
+
+    ``mju_subQuat`` returns the difference in the local frame of ``quat``; rotating it by ``quat``
+    expresses it in the world frame, where the rotational Jacobian lives (FACTS.md pitfall).
+    """
+    local = np.empty(3)
+    mujoco.mju_subQuat(local, quat_goal, quat)
+    world = np.empty(3)
+    mujoco.mju_rotVecQuat(world, local, quat)
+    return world
+
+
+def lambda_solve(lambda_inv: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``Lambda rhs = (J M^-1 J^T)^-1 rhs`` by Cholesky (1.4 us against 10 us for np.linalg)."""
+    chol = lambda_inv.copy()
+    mujoco.mju_cholFactor(chol, CHOLESKY_MINDIAG)
+    out = np.empty(6)
+    mujoco.mju_cholSolve(out, chol, rhs)
+    return out
+
+
+def ee_acceleration(state: RobotState, pos_goal: np.ndarray, quat_goal: np.ndarray,
+                    kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """The impedance law's desired end-effector acceleration ``a = kp e - kd [v; w]``, (6,).
+
+    Args:
+        pos_goal: desired position, m (world). quat_goal: desired orientation (w x y z, world).
+        kp: stiffness per axis [x y z rx ry rz], 1/s^2. kd: damping per axis, 1/s.
+    """
+    error = np.concatenate((pos_goal - state.ee_pos_world,
+                            orientation_error(quat_goal, state.ee_quat_world)))
+    return kp * error - kd * state.ee_twist_world
+
+
+def ee_impedance(state: RobotState, pos_goal: np.ndarray, quat_goal: np.ndarray,
+                 kp: np.ndarray, kd: np.ndarray, posture: Posture | None = None) -> np.ndarray:
+    """End-effector impedance torques ``tau = J^T Lambda (a - J a_0) + M a_0 + h``, saturated.
+
+    See the module docstring for the law and its derivation. ``kd = 2 sqrt(kp)`` is critical
+    damping on each axis, because Lambda turns the end effector into a unit-mass system.
+    """
+    a = ee_acceleration(state, pos_goal, quat_goal, kp, kd)
+    jac = state.jac_world
+    if posture is None:
+        tau = jac.T @ lambda_solve(state.lambda_inv, a)
+    else:
+        a0 = posture.kp * (posture.q0 - state.q) - posture.kd * state.qdot
+        tau = jac.T @ lambda_solve(state.lambda_inv, a - jac @ a0) + state.mass_matrix @ a0
+    return saturate(tau + state.bias, state)

@@ -1,0 +1,127 @@
+"""Arms under pure torque control as dm_control composer entities.
+
+An :class:`Arm` loads robosuite's MJCF for the robot (meshes included), keeps its ``<motor>``
+actuators (torque = ctrl, gear 1, limits from ``ctrlrange``), sets the joint dynamics of
+:mod:`vicesbook.robots.specs`, and offers a ``tool_mount`` site on the flange. The end-effector
+site ``ee_site`` is the mounted tool's ``tcp`` or, with no tool, the flange itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dm_control import composer, mjcf
+
+from vicesbook.robots.assets import robosuite_assets
+from vicesbook.robots.specs import ArmSpec, arm_spec
+from vicesbook.robots.tools import Tool, make_tool
+
+PHYSICS_TIMESTEP = 0.002  # s: 500 Hz control, as in the paper (section V)
+# implicitfast integrates joint damping implicitly (stable for any damping at 2 ms) at the cost of
+# semi-implicit Euler; it is MuJoCo's recommended integrator for robots. robosuite used Euler.
+INTEGRATOR = "implicitfast"
+
+
+class Arm(composer.Entity):
+    """A 7-DoF arm with torque actuators.
+
+    Args:
+        robot: registry name, one of :data:`vicesbook.robots.specs.ARMS`.
+        tool: a :class:`Tool` instance, a tool name (``closed_gripper``, ``wiping_tool``) or None.
+    """
+
+    def _build(self, robot: str = "panda", tool: Tool | str | None = None) -> None:
+        self._spec: ArmSpec = arm_spec(robot)
+        self._mjcf_root = mjcf.from_path(str(robosuite_assets() / self._spec.xml))
+        self._mjcf_root.model = self._spec.name
+        self._joints = [self._mjcf_root.find("joint", j) for j in self._spec.joints]
+        for joint, damping, friction, armature in zip(
+            self._joints, self._spec.damping, self._spec.frictionloss, self._spec.armature
+        ):
+            joint.damping = damping
+            joint.frictionloss = friction
+            joint.armature = armature
+        by_joint = {a.joint.name: a for a in self._mjcf_root.find_all("actuator")}
+        self._actuators = [by_joint[j.name] for j in self._joints]
+        hand = self._mjcf_root.find("body", self._spec.hand_body)
+        self._flange = hand.add("site", name="flange", size=[0.005], rgba=[0, 1, 0, 1], group=3)
+        self._mount = hand.add("site", name="tool_mount", size=[0.001], group=3)
+        self._tool: Tool | None = None
+        if tool is not None:
+            self.attach_tool(make_tool(tool) if isinstance(tool, str) else tool)
+
+    def attach_tool(self, tool: Tool) -> None:
+        """Mount ``tool`` on the flange; its ``tcp`` becomes the end-effector site."""
+        if self._tool is not None:
+            raise ValueError(f"a tool is already mounted ({self._tool.mjcf_model.model})")
+        self.attach(tool, self._mount)
+        self._tool = tool
+
+    @property
+    def mjcf_model(self):
+        return self._mjcf_root
+
+    @property
+    def spec(self) -> ArmSpec:
+        return self._spec
+
+    @property
+    def name(self) -> str:
+        return self._spec.name
+
+    @property
+    def joints(self) -> list:
+        return self._joints
+
+    @property
+    def actuators(self) -> list:
+        return self._actuators
+
+    @property
+    def tool(self) -> Tool | None:
+        return self._tool
+
+    @property
+    def ee_site(self):
+        """The site the end-effector controllers regulate (tool tcp, else flange)."""
+        return self._tool.tcp_site if self._tool is not None else self._flange
+
+    @property
+    def base_body(self):
+        return self._mjcf_root.find("body", "base")
+
+    @property
+    def torque_limits(self) -> np.ndarray:
+        """Symmetric actuator torque limits, N m (robosuite MJCF ``ctrlrange``)."""
+        return np.array([a.ctrlrange[1] for a in self._actuators], dtype=float)
+
+    @property
+    def collision_geoms(self) -> list:
+        """The arm's own collision geoms (group 0), without the tool's."""
+        tool_geoms = set(self._tool.mjcf_model.find_all("geom")) if self._tool else set()
+        return [
+            g for g in self._mjcf_root.find_all("geom")
+            if g not in tool_geoms and (g.group in (None, 0)) and g.contype != 0
+        ]
+
+    def set_home(self, physics, qpos=None) -> None:
+        """Put the arm at rest at ``qpos`` (default: the nominal start configuration)."""
+        qpos = np.asarray(self._spec.home_qpos if qpos is None else qpos, dtype=float)
+        physics.bind(self._joints).qpos = qpos
+        physics.bind(self._joints).qvel = 0.0
+        physics.bind(self._actuators).ctrl = 0.0
+
+
+def free_space_model(robot: str = "panda", tool: Tool | str | None = None):
+    """An MJCF world with only the arm (and its tool): for controller tests and benchmarks.
+
+    Gravity is on, contacts are disabled (free space). Returns ``(arm, root)``; build physics with
+    ``mjcf.Physics.from_mjcf_model(root)`` and use ``physics.model.ptr`` / ``physics.data.ptr``
+    for raw MuJoCo calls.
+    """
+    root = mjcf.RootElement(model=f"{robot}_free_space")
+    root.option.timestep = PHYSICS_TIMESTEP
+    root.option.integrator = INTEGRATOR
+    root.option.flag.contact = "disable"
+    arm = Arm(robot=robot, tool=tool)
+    root.attach(arm.mjcf_model)
+    return arm, root

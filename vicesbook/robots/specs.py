@@ -1,0 +1,81 @@
+"""Robot specifications: every number the simulation uses for an arm, with its unit and source.
+
+Torque limits come from the ``<motor ctrlrange>`` of robosuite's MJCF (robosuite 1.5.2). Franka's
+datasheet gives 87 N m for Panda joints 1-4 and 12 N m for joints 5-7; robosuite, and hence the
+VICES paper, use 80 N m for joints 1-5 and 12 N m for joints 6-7. Joint damping, friction loss and
+armature are the values robosuite 1.5.2 sets at run time (``RobotModel.__init__`` and
+``Panda.__init__``), i.e. the dynamics the paper trained on. The robosuite MJCF files carry no
+armature themselves; without it the light wrist links (Sawyer link 6: 0.33 kg) make the 2 ms
+explicit-damping loop stiff.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """Static description of one arm model.
+
+    Attributes:
+        name: registry name (``panda``, ``sawyer``).
+        xml: MJCF path relative to robosuite's ``models/assets`` folder.
+        joints: the arm's hinge joint names in the MJCF, base to flange.
+        hand_body: body at the flange where tools mount.
+        home_qpos: nominal start configuration, rad (robosuite ``init_qpos``).
+        damping: joint viscous damping, N m s / rad.
+        frictionloss: joint dry friction, N m.
+        armature: reflected rotor inertia added to each joint, kg m^2.
+    """
+
+    name: str
+    xml: str
+    joints: tuple[str, ...]
+    hand_body: str
+    home_qpos: tuple[float, ...]
+    damping: tuple[float, ...]
+    frictionloss: tuple[float, ...]
+    armature: tuple[float, ...]
+
+    @property
+    def dof(self) -> int:
+        return len(self.joints)
+
+
+_ROBOSUITE_ARMATURE = tuple(5.0 / (i + 1) for i in range(7))  # kg m^2, robosuite RobotModel default
+
+PANDA = ArmSpec(
+    name="panda",
+    xml="robots/panda/robot.xml",
+    joints=tuple(f"joint{i}" for i in range(1, 8)),
+    hand_body="right_hand",
+    # rad, robosuite 1.5.2 Panda.init_qpos: flange pointing down, ~0.5 m in front of the base.
+    home_qpos=(0.0, np.pi / 16, 0.0, -np.pi / 2 - np.pi / 3, 0.0, np.pi - 0.2, np.pi / 4),
+    damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite Panda.__init__
+    frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
+    armature=_ROBOSUITE_ARMATURE,
+)
+
+SAWYER = ArmSpec(
+    name="sawyer",
+    xml="robots/sawyer/robot.xml",
+    joints=tuple(f"right_j{i}" for i in range(7)),
+    hand_body="right_hand",
+    home_qpos=(0.0, -1.18, 0.0, 2.18, 0.0, 0.57, -1.57),  # rad, robosuite Sawyer.init_qpos
+    damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.2, 0.1),  # N m s/rad, robosuite MJCF (j5, j6) and default 0.1
+    frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
+    armature=_ROBOSUITE_ARMATURE,
+)
+
+ARMS: dict[str, ArmSpec] = {spec.name: spec for spec in (PANDA, SAWYER)}
+
+
+def arm_spec(name: str) -> ArmSpec:
+    """Look up an arm by name, with an error that lists the valid names."""
+    try:
+        return ARMS[name]
+    except KeyError:
+        raise ValueError(f"unknown robot {name!r}; choose one of {', '.join(ARMS)}") from None
