@@ -324,14 +324,16 @@ class JointPosition(ActionSpace):
 
     def plan(self, action, state: RobotState) -> None:
         values = self.decode(action)
-        q_goal = state.q + values["delta_q"]
-        kp, zeta = self._gains(values)
+        self.set_goal(state.q + values["delta_q"], *self._gains(values))
+
+    def set_goal(self, q_goal: np.ndarray, kp: np.ndarray, zeta: np.ndarray) -> None:
+        """Interpolate from the previous goal and gains to these (absolute joint positions)."""
         q0, kp0, zeta0 = self._prev
         n = self.n_substeps
         self._q = linear_schedule(q0, q_goal, n)
         self._kp = linear_schedule(kp0, kp, n)
         self._kd = 2.0 * linear_schedule(zeta0, zeta, n) * np.sqrt(self._kp)
-        self._prev = (q_goal, kp, zeta)
+        self._prev = (np.asarray(q_goal, float).copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
         return joint.joint_impedance(state, self._q[k], self._kp[k], self._kd[k])

@@ -7,6 +7,8 @@ bias forces for the current state at no extra cost (FACTS.md), which dm_control'
 
 from __future__ import annotations
 
+from typing import Callable
+
 import mujoco
 import numpy as np
 from dm_control import mjcf
@@ -72,20 +74,27 @@ class ArmController:
     def step(self, action) -> bool:
         """Apply one policy action over ``n_substeps`` physics steps. Returns ``ok``."""
         action = self.space.validate(action)
+        return self.substeps(lambda state: self.space.plan(action, state))
+
+    def substeps(self, plan: Callable[[RobotState], None]) -> bool:
+        """Run one control period: ``plan(state)`` at the first substep, then the 500 Hz loop.
+
+        ``plan`` sets the action space's targets, e.g. ``space.plan(action, state)`` or an
+        absolute ``space.set_goal(...)``. Returns False when the physics diverged.
+        """
         m, d, space, reader, ctrl = self._model, self._data, self.space, self.reader, self._ctrl
         warnings_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
         for k in range(self.n_substeps):
             mujoco.mj_step1(m, d)
             state = reader.read(d)
             if k == 0:
-                space.plan(action, state)
+                plan(state)
             d.ctrl[ctrl] = space.torque(k, state)
             mujoco.mj_step2(m, d)
         self.last_state = state
         diverged = (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
                     or not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all())
         return not diverged
-
 
 def free_space_controller(robot: str = "panda", action_space: str = "vices",
                           tool: str | None = None, **options) -> ArmController:
