@@ -1,0 +1,36 @@
+"""What made a number: the code version and the software it ran on, recorded beside results."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import vicesbook
+
+_ROOT = Path(vicesbook.__file__).resolve().parent.parent
+
+
+def code_version() -> str:
+    """``git`` commit of the vicesbook checkout (``+dirty`` with uncommitted changes), or the
+    package version when not run from a git checkout."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=_ROOT,
+                                capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=_ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        return commit + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return f"vicesbook-{vicesbook.__version__}"
+
+
+def software() -> dict[str, str]:
+    """Versions of the packages that shape the numbers."""
+    out = {"python": platform.python_version(), "machine": platform.machine()}
+    for pkg in ("mujoco", "dm-control", "numpy", "torch"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
