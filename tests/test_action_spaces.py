@@ -97,11 +97,12 @@ def test_joint_position_step_settles(robot):
     for _ in range(40):  # 2 s; omega = sqrt(50): 1 - (1 + w t) e^{-w t} > 99.999 %
         assert c.substeps(lambda s: c.space.set_goal(goal, kp, zeta))
     s = c.last_state
-    # at rest M kp e balances friction loss f: |e_i| <= f_i / (kp M_ii) (to first order)
+    # at rest M kp e balances the dry friction f (|f_j| <= frictionloss_j): e = M^-1 f / kp,
+    # so |e_i| <= sum_j |M^-1_ij| frictionloss_j / kp
     friction = np.array(arm_spec(robot).frictionloss)
-    bound = friction / (kp * np.diag(s.mass_matrix))
-    assert np.all(np.abs(s.q - goal) < 1.5 * bound + 1e-4)
-    assert np.abs(s.qdot).max() < 1e-3
+    bound = np.abs(np.linalg.inv(s.mass_matrix)) @ friction / kp
+    assert np.all(np.abs(s.q - goal) <= 1.05 * bound + 1e-4)
+    assert np.abs(s.qdot).max() < 5e-3  # rad/s: at rest up to stick-slip creep
     assert np.all((s.q - goal) * np.sign(step) < 0.05 * np.abs(step))  # no overshoot beyond 5 %
 
 

@@ -17,6 +17,9 @@ from vicesbook.control.action_spaces import N_SUBSTEPS, ActionSpace, make_action
 from vicesbook.control.state import RobotState, StateReader
 from vicesbook.robots.arm import Arm, free_space_model
 
+_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                        mujoco.mjtWarning.mjWARN_BADQACC)
+
 
 class ArmController:
     """Runs one action space on one arm of a dm_control ``Physics``.
@@ -50,6 +53,7 @@ class ArmController:
         else:
             self.space = make_action_space(action_space, self.home_state(), n_substeps, **options)
         self.last_state: RobotState | None = None
+        self.last_torque = np.zeros(len(arm.actuators))
 
     def home_state(self) -> RobotState:
         """The state at the arm's nominal configuration, at rest (restores the current state)."""
@@ -82,19 +86,35 @@ class ArmController:
         ``plan`` sets the action space's targets, e.g. ``space.plan(action, state)`` or an
         absolute ``space.set_goal(...)``. Returns False when the physics diverged.
         """
-        m, d, space, reader, ctrl = self._model, self._data, self.space, self.reader, self._ctrl
-        warnings_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        warnings_before = self.divergence_warnings()
         for k in range(self.n_substeps):
-            mujoco.mj_step1(m, d)
-            state = reader.read(d)
-            if k == 0:
-                plan(state)
-            d.ctrl[ctrl] = space.torque(k, state)
-            mujoco.mj_step2(m, d)
-        self.last_state = state
-        diverged = (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
-                    or not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all())
-        return not diverged
+            self.substep(k, plan)
+        return self.divergence_warnings() == warnings_before and self.state_is_finite()
+
+    def substep(self, k: int, plan: Callable[[RobotState], None] | None = None) -> RobotState:
+        """One 2 ms physics step: ``mj_step1 -> [plan at k = 0] -> torque -> mj_step2``.
+
+        Returns the snapshot the torque was computed from; the torque itself is kept in
+        ``last_torque`` (N m, after saturation).
+        """
+        m, d = self._model, self._data
+        mujoco.mj_step1(m, d)
+        state = self.reader.read(d)
+        if k == 0 and plan is not None:
+            plan(state)
+        tau = self.space.torque(k, state)
+        d.ctrl[self._ctrl] = tau
+        mujoco.mj_step2(m, d)
+        self.last_state, self.last_torque = state, tau
+        return state
+
+    def divergence_warnings(self) -> int:
+        """How often MuJoCo has flagged a bad qpos / qvel / qacc (it then resets the state)."""
+        w = self._data.warning
+        return int(sum(w[i].number for i in _DIVERGENCE_WARNINGS))
+
+    def state_is_finite(self) -> bool:
+        return bool(np.isfinite(self._data.qpos).all() and np.isfinite(self._data.qvel).all())
 
 def free_space_controller(robot: str = "panda", action_space: str = "vices",
                           tool: str | None = None, **options) -> ArmController:

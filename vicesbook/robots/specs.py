@@ -2,11 +2,16 @@
 
 Torque limits come from the ``<motor ctrlrange>`` of robosuite's MJCF (robosuite 1.5.2). Franka's
 datasheet gives 87 N m for Panda joints 1-4 and 12 N m for joints 5-7; robosuite, and hence the
-VICES paper, use 80 N m for joints 1-5 and 12 N m for joints 6-7. Joint damping, friction loss and
-armature are the values robosuite 1.5.2 sets at run time (``RobotModel.__init__`` and
-``Panda.__init__``), i.e. the dynamics the paper trained on. The robosuite MJCF files carry no
-armature themselves; without it the light wrist links (Sawyer link 6: 0.33 kg) make the 2 ms
-explicit-damping loop stiff.
+VICES paper, use 80 N m for joints 1-5 and 12 N m for joints 6-7. Joint damping and friction loss
+are the values robosuite 1.5.2 sets at run time (``RobotModel.__init__``, ``Panda.__init__``).
+
+Armature (reflected rotor inertia) is *not* robosuite 1.5.2's run-time default of 5 / (i + 1)
+kg m^2 (5 kg m^2 on joint 1): that makes the end effector weigh ~30 kg in operational space
+(Lambda's translational diagonal at the Panda's home pose), so that a 5 cm error at kp = 150
+already pushes with ~225 N. We use 0.1 kg m^2 on every joint (MuJoCo Menagerie's Panda value),
+which gives translational Lambda of 10-19 kg (Panda; its robosuite link inertias are coarse,
+0.05-0.4 kg m^2) and 5-9 kg (Sawyer) at the home pose with a tool. The MJCF files carry no
+armature themselves; some is needed for the light Sawyer wrist (link 6: 0.33 kg) at 2 ms.
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ class ArmSpec:
         return len(self.joints)
 
 
-_ROBOSUITE_ARMATURE = tuple(5.0 / (i + 1) for i in range(7))  # kg m^2, robosuite RobotModel default
+ARMATURE = (0.1,) * 7  # kg m^2, MuJoCo Menagerie franka_emika_panda (see the module docstring)
 
 PANDA = ArmSpec(
     name="panda",
@@ -56,7 +61,7 @@ PANDA = ArmSpec(
     home_qpos=(0.0, np.pi / 16, 0.0, -np.pi / 2 - np.pi / 3, 0.0, np.pi - 0.2, np.pi / 4),
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite Panda.__init__
     frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
-    armature=_ROBOSUITE_ARMATURE,
+    armature=ARMATURE,
 )
 
 SAWYER = ArmSpec(
@@ -67,7 +72,7 @@ SAWYER = ArmSpec(
     home_qpos=(0.0, -1.18, 0.0, 2.18, 0.0, 0.57, -1.57),  # rad, robosuite Sawyer.init_qpos
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.2, 0.1),  # N m s/rad, robosuite MJCF (j5, j6) and default 0.1
     frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
-    armature=_ROBOSUITE_ARMATURE,
+    armature=ARMATURE,
 )
 
 ARMS: dict[str, ArmSpec] = {spec.name: spec for spec in (PANDA, SAWYER)}
