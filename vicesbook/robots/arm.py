@@ -42,9 +42,15 @@ class Arm(composer.Entity):
             joint.armature = armature
         by_joint = {a.joint.name: a for a in self._mjcf_root.find_all("actuator")}
         self._actuators = [by_joint[j.name] for j in self._joints]
+        # The first moving link touches its (world-welded) mount body at home in some models
+        # (Sawyer: right_l0 against base_col); MuJoCo's parent filter skips world-welded parents.
+        first = self._joints[0].parent
+        self._mjcf_root.contact.add("exclude", name="mount_first_link", body1=first.parent,
+                                    body2=first)
         hand = self._mjcf_root.find("body", self._spec.hand_body)
         self._flange = hand.add("site", name="flange", size=[0.005], rgba=[0, 1, 0, 1], group=3)
-        self._mount = hand.add("site", name="tool_mount", size=[0.001], group=3)
+        self._mount = hand.add("site", name="tool_mount", size=[0.001], group=3,
+                               quat=self._spec.tool_mount_quat)
         self._tool: Tool | None = None
         if tool is not None:
             self.attach_tool(make_tool(tool) if isinstance(tool, str) else tool)

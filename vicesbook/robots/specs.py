@@ -34,6 +34,10 @@ class ArmSpec:
         damping: joint viscous damping, N m s / rad.
         frictionloss: joint dry friction, N m.
         armature: reflected rotor inertia added to each joint, kg m^2.
+        tool_mount_quat: orientation (w x y z) of the tool mount in the flange frame, chosen so
+            that at ``home_qpos`` every tool's frame is the same in the world: x forward (+x),
+            z down. Tasks defined relative to the tool's home pose are then the same for every
+            arm (computed from each arm's home flange orientation; checked by a test).
     """
 
     name: str
@@ -44,6 +48,7 @@ class ArmSpec:
     damping: tuple[float, ...]
     frictionloss: tuple[float, ...]
     armature: tuple[float, ...]
+    tool_mount_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     @property
     def dof(self) -> int:
@@ -62,6 +67,7 @@ PANDA = ArmSpec(
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite Panda.__init__
     frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
     armature=ARMATURE,
+    tool_mount_quat=(0.997977, 0.000016, -0.063582, 0.000246),
 )
 
 SAWYER = ArmSpec(
@@ -73,6 +79,7 @@ SAWYER = ArmSpec(
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.2, 0.1),  # N m s/rad, robosuite MJCF (j5, j6) and default 0.1
     frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
     armature=ARMATURE,
+    tool_mount_quat=(0.996230, 0.000035, -0.000393, 0.086756),
 )
 
 ARMS: dict[str, ArmSpec] = {spec.name: spec for spec in (PANDA, SAWYER)}

@@ -39,10 +39,11 @@ class Tool(composer.Entity):
 class ClosedGripper(Tool):
     """A parallel gripper frozen closed, leaving a gap between the fingers that cages a bar handle.
 
-    Dimensions (m): palm 0.04 x 0.10 x 0.02, fingers 0.012 x 0.02 x 0.06, finger gap ``gap``
-    (default 0.04, for a handle of diameter up to 0.03 m). The gap lets the handle rotate about its
-    axis inside the cage, as in the paper's door task. Mass 0.6 kg (palm) + 2 x 0.05 kg (fingers),
-    close to Franka's hand (0.73 kg).
+    The fingers face each other along the tool's x axis (gap ``gap``, default 0.04 m, for a bar
+    of diameter up to ~0.03 m) and are 0.06 m wide along y and 0.06 m long along z, so a
+    vertical bar between them is caged along x and held within +-0.03 m along y, and can turn
+    about its own axis inside the cage, as in the paper's door task. Masses: palm 0.6 kg, fingers
+    2 x 0.05 kg (Franka's hand: 0.73 kg).
     """
 
     def _build(self, name: str = "closed_gripper", gap: float = 0.04) -> None:
@@ -51,11 +52,12 @@ class ClosedGripper(Tool):
 
     def _make(self, body) -> None:
         half_gap = self._gap / 2
-        body.add("geom", name="palm", type="box", size=[0.02, 0.05, 0.01], pos=[0, 0, 0.01],
+        body.add("geom", name="palm", type="box", size=[0.035, 0.04, 0.01], pos=[0, 0, 0.01],
                  mass=0.6, rgba=[0.2, 0.2, 0.2, 1])
-        for side, sign in (("left", 1.0), ("right", -1.0)):
-            body.add("geom", name=f"{side}_finger", type="box", size=[0.01, 0.006, 0.03],
-                     pos=[0, sign * (half_gap + 0.006), 0.05], mass=0.05, rgba=[0.7, 0.7, 0.7, 1])
+        for side, sign in (("front", 1.0), ("back", -1.0)):
+            body.add("geom", name=f"{side}_finger", type="box", size=[0.006, 0.03, 0.03],
+                     pos=[sign * (half_gap + 0.006), 0, 0.05], mass=0.05, rgba=[0.7, 0.7, 0.7, 1],
+                     friction=[0.3, 0.005, 0.0001])
         # tcp: centre of the cage, between the finger midpoints.
         body.add("site", name="tcp", pos=[0, 0, 0.05], size=[0.005], rgba=[1, 0, 0, 1], group=3)
 

@@ -1,0 +1,179 @@
+"""Door opening (paper, section V-B): a 1-DoF hinged door with friction, a vertical bar handle
+caged by a closed gripper, goal 60 degrees.
+
+Geometry (relative to the gripper's home pose, so that every arm sees the same door): the
+handle bar stands vertically in the middle of the gripper's cage, ``HANDLE_RADIUS`` = 0.25 m from
+the hinge axis and ``STANDOFF`` = 0.10 m in front of the leaf; the door opens away from the robot
+(positive angle = push), from 0 to 90 degrees (hinge range).
+
+Hinge dynamics (our choice; the paper gives no numbers): dry friction ``HINGE_FRICTION`` = 2.5 N m
+(MuJoCo ``frictionloss``) and viscous damping ``HINGE_DAMPING`` = 1 N m s/rad. The friction
+needs 2.5 / 0.25 = 10 N at the handle before the door moves. With a delta action of at most
+5 cm, an end-effector impedance policy pushes with at most about Lambda kp 0.05 m: at ee_low
+(kp = 10 1/s^2) that is ~5 N on the Panda and ~3 N on the Sawyer (Lambda_xx ~ 10 and 6 kg), below
+the friction, so ee_low cannot open the door, as the paper reports; ee_medium (~75 N) and vices
+can. Leaf: 0.35 x 0.8 x 0.02 m, 4 kg.
+
+Reward per control step (terms in ``task.last_reward_terms``):
+
+* ``progress``: ``PROGRESS_WEIGHT (|theta_prev - theta_goal| - |theta - theta_goal|) / theta_goal``;
+* ``bonus``: ``BONUS`` while |theta - theta_goal| < 5 degrees;
+* ``force``: ``-FORCE_WEIGHT max(0, F - 40 N) / 40 N``, F the largest contact force on the
+  environment during the step;
+* ``collision``: ``-COLLISION_PENALTY`` in steps where an arm link (not the gripper) touches
+  the door;
+* ``joint_limit``: ``-JOINT_LIMIT_PENALTY``, and the episode terminates.
+
+Success (paper): ``1 - |theta - theta_goal| / theta_goal``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dm_control import composer, mjcf
+from dm_control.composer.observation import observable
+
+from vicesbook.control.interpolation import rotate_quat
+from vicesbook.tasks.base import PAYLOAD, ControlledTask
+
+THETA_GOAL = np.deg2rad(60.0)  # rad, paper
+BONUS_TOLERANCE = np.deg2rad(5.0)  # rad, paper
+HANDLE_RADIUS = 0.25  # m, hinge axis to handle axis
+STANDOFF = 0.10  # m, handle axis in front of the leaf (clears the Sawyer's wrist link)
+BAR_RADIUS = 0.012  # m
+HINGE_FRICTION = 2.5  # N m (frictionloss)
+HINGE_DAMPING = 1.0  # N m s / rad
+PROGRESS_WEIGHT = 10.0
+BONUS = 1.0
+FORCE_WEIGHT = 1.0
+COLLISION_PENALTY = 1.0
+JOINT_LIMIT_PENALTY = 10.0
+TIME_LIMIT = 10.0  # s: 200 control steps
+
+
+class Door(composer.Entity):
+    """A hinged door leaf with a vertical bar handle; its origin is on the hinge axis at the
+    height of the gripper's cage centre."""
+
+    def _build(self, name: str = "door") -> None:
+        self._root = mjcf.RootElement(model=name)
+        wb = self._root.worldbody
+        wb.add("geom", name="post", type="box", size=[0.02, 0.02, 0.45], pos=[0.01, 0.03, -0.1],
+               rgba=[0.45, 0.3, 0.2, 1], contype=0, conaffinity=0, group=1)
+        self._leaf = wb.add("body", name="leaf")
+        self._hinge = self._leaf.add("joint", name="hinge", type="hinge", axis=[0, 0, 1],
+                                     range=[0.0, np.pi / 2], limited=True,
+                                     frictionloss=HINGE_FRICTION, damping=HINGE_DAMPING)
+        self._leaf.add("geom", name="leaf", type="box", size=[0.01, 0.175, 0.4],
+                       pos=[0.01, -0.19, -0.1], mass=4.0, rgba=[0.75, 0.6, 0.45, 1])
+        self._leaf.add("geom", name="standoff", type="box", size=[STANDOFF / 2, 0.01, 0.01],
+                       pos=[-STANDOFF / 2, -HANDLE_RADIUS, -0.13], mass=0.05,
+                       rgba=[0.6, 0.6, 0.65, 1])
+        self._handle = self._leaf.add("geom", name="handle", type="cylinder",
+                                      size=[BAR_RADIUS, 0.085], pos=[-STANDOFF, -HANDLE_RADIUS, -0.065],
+                                      mass=0.1, rgba=[0.6, 0.6, 0.65, 1], friction=[0.3, 0.005, 0.0001])
+
+    @property
+    def mjcf_model(self):
+        return self._root
+
+    @property
+    def hinge(self):
+        return self._hinge
+
+    @property
+    def handle(self):
+        return self._handle
+
+
+def handle_position(hinge_pos: np.ndarray, theta: float) -> np.ndarray:
+    """World position of the handle axis (at cage height) for a door angle theta (rad)."""
+    offset = np.array([-STANDOFF, -HANDLE_RADIUS])
+    c, s = np.cos(theta), np.sin(theta)
+    xy = hinge_pos[:2] + np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
+    return np.array([xy[0], xy[1], hinge_pos[2]])
+
+
+def door_success(theta: float) -> float:
+    """The paper's success: ``1 - |theta - theta_goal| / theta_goal``."""
+    return 1.0 - abs(theta - THETA_GOAL) / THETA_GOAL
+
+
+class DoorOpening(ControlledTask):
+    """Door opening with the closed gripper."""
+
+    def __init__(self, robot: str = "panda", action_space: str = "vices",
+                 time_limit: float = TIME_LIMIT, action_space_options: dict | None = None) -> None:
+        super().__init__(robot, action_space, tool="closed_gripper", time_limit=time_limit,
+                         terminate_on_joint_limit=True, action_space_options=action_space_options)
+
+    def _build_scene(self) -> None:
+        self.door = Door()
+        self._door_frame = self._arena.attach(self.door)
+
+    def environment_geoms(self) -> list:
+        return list(self.door.mjcf_model.find_all("geom"))
+
+    def after_compile(self, physics, random_state) -> None:
+        super().after_compile(physics, random_state)
+        # hinge axis such that the handle axis passes through the cage centre at home
+        self.hinge_pos = self.ee_home + np.array([STANDOFF, HANDLE_RADIUS, 0.0])
+        physics.bind(self._door_frame).pos = self.hinge_pos
+        self._hinge = physics.bind(self.door.hinge)
+
+    def _initialize_episode(self, physics, random_state) -> None:
+        self._hinge.qpos = 0.0
+        self._hinge.qvel = 0.0
+        self._theta_prev = 0.0
+
+    def door_angle(self, physics) -> float:
+        return float(self._hinge.qpos[0])
+
+    def _update(self, physics) -> None:
+        theta = self.door_angle(physics)
+        err, err_prev = abs(theta - THETA_GOAL), abs(self._theta_prev - THETA_GOAL)
+        self._theta_prev = theta
+        terms = {
+            "progress": PROGRESS_WEIGHT * (err_prev - err) / THETA_GOAL,
+            "bonus": BONUS if err < BONUS_TOLERANCE else 0.0,
+            "force": -FORCE_WEIGHT * max(0.0, self.step_force_max - PAYLOAD) / PAYLOAD,
+            "collision": -COLLISION_PENALTY if self._collision_now else 0.0,
+            "joint_limit": -JOINT_LIMIT_PENALTY if self._joint_limit_now else 0.0,
+        }
+        self._terms = terms
+
+    def _reward(self, physics):
+        return sum(self._terms.values()), self._terms
+
+    def _success(self, physics) -> float:
+        return door_success(self.door_angle(physics))
+
+    def _extra_observables(self) -> dict:
+        return {
+            "door_angle": observable.Generic(lambda physics: np.atleast_1d(self._hinge.qpos.copy())),
+            "door_velocity": observable.Generic(lambda physics: np.atleast_1d(self._hinge.qvel.copy())),
+        }
+
+
+def scripted_policy(env, lead: float = np.deg2rad(10.0)):
+    """Reference solution: move the cage along the handle's arc, ``lead`` ahead of the door,
+    turning the gripper with the leaf; stop at the goal. Works in ``ee_*`` and ``vices``."""
+    task = env.task
+    physics = env.physics
+    space = task.controller.space
+    theta = task.door_angle(physics)
+    target_theta = min(theta + lead, THETA_GOAL + np.deg2rad(1.5))  # friction leaves it short
+    state = task.controller.read_state()
+    target = handle_position(task.hinge_pos, target_theta)
+    limit = space.field("delta_pos").high
+    delta_pos = np.clip(target - state.ee_pos_world, -limit, limit)
+    # orientation: the home tool frame turned by the door angle about z
+    home_quat = np.array([0.0, 1.0, 0.0, 0.0])  # x forward, z down (see ArmSpec.tool_mount_quat)
+    goal_quat = rotate_quat(np.array([0.0, 0.0, theta]), home_quat)
+    from vicesbook.control.operational import orientation_error
+    ori_limit = space.field("delta_ori").high
+    delta_ori = np.clip(orientation_error(goal_quat, state.ee_quat_world), -ori_limit, ori_limit)
+    values = {"delta_pos": delta_pos, "delta_ori": delta_ori}
+    if space.name == "vices":
+        values.update(stiffness=150.0, damping_ratio=1.0)
+    return space.encode(**values)
