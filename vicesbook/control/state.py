@@ -96,6 +96,14 @@ class StateReader:
     def dofs(self) -> slice:
         return self._dofs
 
+    def read_kinematics(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Only ``(ee_pos_world, ee_quat_world, jac_world)``: enough after ``mj_kinematics`` +
+        ``mj_comPos`` (inverse kinematics), without the inertia that ``read`` needs."""
+        mujoco.mj_jacSite(self._model, data, self._jac_pos, self._jac_ori, self._site)
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, data.site_xmat[self._site])
+        return data.site_xpos[self._site].copy(), quat, self._jac[:, self._dofs].copy()
+
     def read(self, data: mujoco.MjData) -> RobotState:
         m, s = self._model, self._dofs
         mujoco.mj_jacSite(m, data, self._jac_pos, self._jac_ori, self._site)
