@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.vicesbook-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: run test bench clean-venv
+.PHONY: run test bench bench-tasks clean-venv
 
 $(STAMP): environment.txt pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -25,6 +25,14 @@ run: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) tests/benchmarks/bench_action_spaces.py
+
+# robosuite 1.5.2 as a yardstick, in its own venv (it needs mujoco 3.3.7); benchmarks only.
+.venv-robosuite/bin/python:
+	python3 -m venv .venv-robosuite
+	.venv-robosuite/bin/pip install --quiet robosuite==1.5.2 mujoco==3.3.7
+
+bench-tasks: $(STAMP) .venv-robosuite/bin/python
+	$(PY) tests/benchmarks/bench_tasks.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -19,6 +19,7 @@ Meters every task reports (``task.meters``, reset each episode):
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import mujoco
@@ -75,13 +76,17 @@ class Arena(composer.Arena):
         root.option.noslip_iterations = 0
         root.option.cone = "pyramidal"
         root.visual.quality.shadowsize = 2048
+        # 16 slices / 4 stacks for cylinders and spheres (MuJoCo's 28 / 16 cost 3x the render
+        # time of a 48x48 agent image on a software rasteriser; videos still look round)
+        root.visual.quality.numslices = 16
+        root.visual.quality.numstacks = 4
         root.visual.__getattr__("global").offwidth = 1280
         root.visual.__getattr__("global").offheight = 720
         root.asset.add("texture", name="grid", type="2d", builtin="checker", width=256,
                        height=256, rgb1=[0.82, 0.84, 0.86], rgb2=[0.74, 0.76, 0.78])
         root.asset.add("material", name="grid", texture="grid", texrepeat=[8, 8], reflectance=0)
         root.worldbody.add("geom", name="floor", type="plane", size=[3, 3, 0.1],
-                           material="grid", contype=0, conaffinity=0)
+                           material="grid", contype=0, conaffinity=0, group=1)
         root.worldbody.add("light", name="top", pos=[0.5, 0, 3], dir=[0, 0, -1],
                            diffuse=[0.6, 0.6, 0.6], castshadow=True)
         root.worldbody.add("geom", name="pedestal", type="cylinder", size=[0.12, BASE_POS[2] / 2],
@@ -111,14 +116,18 @@ class ContactForceMeter:
         total = np.zeros(3)
         if d.ncon == 0:
             return total
-        g1, g2 = d.contact.geom1, d.contact.geom2
-        a_on_b = self._in_a[g1] & self._in_b[g2]  # contact normal points from geom1 to geom2
-        b_on_a = self._in_b[g1] & self._in_a[g2]
-        for i in np.flatnonzero(a_on_b | b_on_a):
+        contact = d.contact
+        g1, g2 = contact.geom1, contact.geom2
+        a_on_b = self._in_a[g1] & self._in_b[g2]
+        relevant = a_on_b | (self._in_b[g1] & self._in_a[g2])
+        if not relevant.any():
+            return total
+        frames = contact.frame
+        for i in np.flatnonzero(relevant):
             mujoco.mj_contactForce(self._m, d, int(i), self._f6)
             # contact frame row 0 is the normal, from geom1 to geom2: frame^T f is the force
             # that geom1 applies to geom2
-            f_world = d.contact.frame[i].reshape(3, 3).T @ self._f6[:3]
+            f_world = self._f6[:3] @ frames[i].reshape(3, 3)
             total += f_world if a_on_b[i] else -f_world
         return total
 
@@ -245,12 +254,15 @@ class ControlledTask(composer.Task):
         """One physics step of the controller (called by :class:`ControlledEnvironment`)."""
         ctrl = self.controller
         ctrl.substep(k, lambda state: ctrl.space.plan(self._action, state))
-        if ctrl.divergence_warnings() > self._warnings_before or not ctrl.state_is_finite():
+        # MuJoCo resets an invalid state by itself, so checking once per control step suffices
+        if k == ctrl.n_substeps - 1 and (ctrl.divergence_warnings() > self._warnings_before
+                                         or not ctrl.state_is_finite()):
             self.meters.diverged = True
             raise control.PhysicsError("physics diverged (MuJoCo flagged a bad qpos/qvel/qacc)")
         m = self.meters
         m.energy += float(np.abs(ctrl.last_torque).sum()) * PHYSICS_TIMESTEP
-        force = float(np.linalg.norm(self._force_meter.net_force()))
+        f = self._force_meter.net_force()
+        force = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         m.force_sum += force
         m.force_samples += 1
         m.force_max = max(m.force_max, force)
