@@ -333,6 +333,9 @@ class ControlledEnvironment(composer.Environment):
     def __init__(self, task: ControlledTask, random_state=None, **kwargs) -> None:
         kwargs.setdefault("raise_exception_on_physics_error", False)
         kwargs.setdefault("strip_singleton_obs_buffer_dim", True)
+        # all randomisation goes through physics.bind(...): no need to recompile the MJCF
+        # (0.2 s) at every reset, composer's default
+        kwargs.setdefault("recompile_mjcf_every_episode", False)
         super().__init__(task, time_limit=task.time_limit, random_state=random_state, **kwargs)
         self._substep_index = 0
 

@@ -1,0 +1,394 @@
+"""Proximal Policy Optimization (Schulman et al., 2017) in one file, read top to bottom:
+config -> normalisers -> networks -> pure GAE and loss -> the training loop.
+
+The loop is the classic clipped-surrogate PPO with a Gaussian policy (state-independent
+log-std), a separate value head, observation and reward normalisation, GAE that keeps time-limit
+truncation apart from termination, optional value clipping, entropy bonus, gradient-norm
+clipping and linear learning-rate annealing. Images (the wiping task's 48x48 RGB) go through a
+small CNN whose features are concatenated with the low-dimensional observations.
+
+Each iteration collects ``rollout_steps`` steps from every environment, *starting from fresh
+episodes* seeded by ``(seed, iteration, env index)``. That makes an iteration a pure function of
+the checkpoint before it, so ``resume`` is exact and a run is bit-identical for a given seed
+and environment count, whatever the number of worker processes. Choose ``rollout_steps`` as a
+multiple of the episode length so that no episode is cut (cut ones are bootstrapped as
+truncations).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (defaults: the VICES lineage's baselines ppo2 template, FACTS.md).
+
+    Attributes:
+        total_steps: environment steps to train for (all environments together).
+        num_envs: parallel environments, spread over the worker processes (4 over 2 workers
+            amortises the inter-process latency: ~1,100 samples/s on 2 cores, FACTS machine).
+        rollout_steps: steps per environment per iteration (None: 5 episode lengths).
+        epochs: optimisation passes over each rollout.
+        minibatches: minibatches per epoch.
+        lr: Adam learning rate (annealed linearly to 0 if ``anneal_lr``).
+        anneal_lr: linear learning-rate decay over the run.
+        gamma: discount factor.
+        gae_lambda: GAE lambda.
+        clip: PPO ratio clip epsilon.
+        value_clip: clip the value update to +-value_clip around the old value (None: off).
+        ent_coef: entropy bonus coefficient.
+        vf_coef: value-loss coefficient.
+        max_grad_norm: global gradient-norm clip.
+        hidden: MLP hidden sizes (tanh) of the actor and the critic.
+        init_log_std: initial log standard deviation of the Gaussian policy.
+        norm_obs: normalise low-dimensional observations by running mean / std (clipped +-10).
+        norm_reward: divide rewards by the running std of the discounted return.
+        seed: seeds torch, the environments and everything random.
+        torch_threads: torch intra-op threads in the learner.
+    """
+
+    total_steps: int = 1_000_000
+    num_envs: int = 4
+    rollout_steps: int | None = None
+    epochs: int = 6
+    minibatches: int = 16
+    lr: float = 3e-4
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    value_clip: float | None = None
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden: tuple[int, ...] = (64, 64)
+    init_log_std: float = -0.5
+    norm_obs: bool = True
+    norm_reward: bool = True
+    seed: int = 0
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "num_envs", "epochs", "minibatches"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.rollout_steps is not None and self.rollout_steps < 1:
+            raise ValueError(f"rollout_steps must be >= 1, got {self.rollout_steps}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "PPOConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown PPO option(s) {', '.join(unknown)}; valid: "
+                             f"{', '.join(sorted(names))}")
+        values = dict(values)
+        if "hidden" in values:
+            values["hidden"] = tuple(values["hidden"])
+        return cls(**values)
+
+
+class RunningMeanStd:
+    """Running mean and variance (parallel algorithm of Chan et al.), float64."""
+
+    def __init__(self, shape: tuple[int, ...] = ()) -> None:
+        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape(-1, *self.mean.shape)
+        mean, var, n = x.mean(0), x.var(0), x.shape[0]
+        delta, total = mean - self.mean, self.count + n
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + var * n + delta**2 * self.count * n / total) / total
+        self.count = total
+
+    def state_dict(self) -> dict:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+
+
+def _mlp(sizes: list[int], out_gain: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        linear = nn.Linear(sizes[i], sizes[i + 1])
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(linear.weight, out_gain if last else math.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers += [linear] if last else [linear, nn.Tanh()]
+    return nn.Sequential(*layers)
+
+
+class ImageEncoder(nn.Module):
+    """48x48x3 uint8 -> 64 features: 3 conv layers (32-64-64, strides 2-2-1) and a linear."""
+
+    def __init__(self, shape: tuple[int, int, int], features: int = 64) -> None:
+        super().__init__()
+        h, w, c = shape
+        self.conv = nn.Sequential(
+            nn.Conv2d(c, 32, 5, stride=2), nn.ReLU(), nn.Conv2d(32, 64, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten())
+        with torch.no_grad():
+            n = self.conv(torch.zeros(1, c, h, w)).shape[1]
+        self.out = nn.Sequential(nn.Linear(n, features), nn.ReLU())
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.out(self.conv(image.permute(0, 3, 1, 2).float() / 255.0))
+
+
+class Agent(nn.Module):
+    """Gaussian actor (state-independent log-std) and critic, with an optional image encoder."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                 init_log_std: float, image_shape: tuple[int, int, int] | None = None) -> None:
+        super().__init__()
+        self.encoder = ImageEncoder(image_shape) if image_shape else None
+        width = obs_dim + (64 if image_shape else 0)
+        self.actor = _mlp([width, *hidden, act_dim], 0.01)
+        self.critic = _mlp([width, *hidden, 1], 1.0)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+
+    def features(self, obs: torch.Tensor, image: torch.Tensor | None) -> torch.Tensor:
+        if self.encoder is None:
+            return obs
+        return torch.cat((obs, self.encoder(image)), dim=-1)
+
+    def forward(self, obs, image=None):
+        x = self.features(obs, image)
+        return self.actor(x), self.log_std.expand(x.shape[0], -1), self.critic(x).squeeze(-1)
+
+
+def gaussian_log_prob(action, mean, log_std):
+    """log N(action; mean, exp(log_std)^2), summed over action dimensions."""
+    z = (action - mean) / log_std.exp()
+    return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def gaussian_entropy(log_std):
+    return (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum(-1)
+
+
+def compute_gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray,
+                terminations: np.ndarray, episode_ends: np.ndarray, gamma: float,
+                lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimation with truncation kept apart from termination.
+
+    Shapes: all (T, N) (time, environment). ``next_values[t]`` is V of the observation that
+    followed step t: for a step that ended an episode it is V(final observation), not V of the
+    next episode's first observation. ``terminations[t]`` = 1 where the episode ended in a
+    terminal state (no bootstrap); ``episode_ends[t]`` = 1 where it ended for any reason
+    (termination or time-limit truncation): the advantage recursion stops there.
+
+        delta_t = r_t + gamma (1 - term_t) V'_t - V_t
+        A_t     = delta_t + gamma lam (1 - end_t) A_{t+1},      returns = A + V
+
+    Returns ``(advantages, returns)``.
+    """
+    T = rewards.shape[0]
+    advantages = np.zeros_like(rewards, dtype=np.float64)
+    last = np.zeros(rewards.shape[1:], dtype=np.float64)
+    for t in reversed(range(T)):
+        delta = rewards[t] + gamma * (1.0 - terminations[t]) * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - episode_ends[t]) * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def ppo_loss(new_log_prob, old_log_prob, advantages, new_values, old_values, returns, entropy,
+             clip: float, value_clip: float | None, ent_coef: float, vf_coef: float):
+    """Clipped-surrogate PPO loss; returns ``(loss, stats)``.
+
+        ratio = exp(logp - logp_old)
+        L_pi  = -mean(min(ratio A, clip(ratio, 1 - eps, 1 + eps) A))
+        L_v   = 0.5 mean((V - R)^2)   [or the max with the clipped value's error]
+        loss  = L_pi + vf_coef L_v - ent_coef mean(H)
+    """
+    log_ratio = new_log_prob - old_log_prob
+    ratio = log_ratio.exp()
+    pg_loss = -torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages).mean()
+    v_err = (new_values - returns).pow(2)
+    if value_clip is not None:
+        clipped = old_values + (new_values - old_values).clamp(-value_clip, value_clip)
+        v_err = torch.max(v_err, (clipped - returns).pow(2))
+    v_loss = 0.5 * v_err.mean()
+    ent = entropy.mean()
+    loss = pg_loss + vf_coef * v_loss - ent_coef * ent
+    with torch.no_grad():
+        stats = {"losses/policy": pg_loss.item(), "losses/value": v_loss.item(),
+                 "losses/entropy": ent.item(),
+                 "losses/approx_kl": ((ratio - 1) - log_ratio).mean().item(),
+                 "losses/clip_fraction": ((ratio - 1).abs() > clip).float().mean().item()}
+    return loss, stats
+
+
+class PPO:
+    """The learner: agent, optimiser, normalisers and one ``iteration()`` of PPO on a VecEnv.
+
+    ``vec_env`` must offer ``reset(seeds)``, ``step(actions)`` and the attributes ``obs_dim``,
+    ``act_dim``, ``image_shape`` (see :mod:`vicesbook.rl.workers`).
+    """
+
+    def __init__(self, config: PPOConfig, vec_env, episode_steps: int) -> None:
+        self.config, self.env = config, vec_env
+        torch.manual_seed(config.seed)
+        self.agent = Agent(vec_env.obs_dim, vec_env.act_dim, config.hidden, config.init_log_std,
+                           vec_env.image_shape)
+        self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=config.lr, eps=1e-5)
+        self.obs_rms = RunningMeanStd((vec_env.obs_dim,))
+        self.ret_rms = RunningMeanStd(())
+        self.rollout_steps = config.rollout_steps or 5 * episode_steps
+        self.batch = self.rollout_steps * config.num_envs
+        self.iterations = max(1, math.ceil(config.total_steps / self.batch))
+        self.iteration_done = 0
+        self.generator = torch.Generator().manual_seed(config.seed)
+
+    # -- normalisation -------------------------------------------------------------------------
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if not self.config.norm_obs:
+            return obs
+        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, image: np.ndarray | None, deterministic: bool = False):
+        """Sample (or, deterministic, take the mean) actions for *raw* observations."""
+        return self._act(self.normalize(obs), image, deterministic)
+
+    @torch.no_grad()
+    def _act(self, norm_obs: np.ndarray, image: np.ndarray | None, deterministic: bool = False):
+        o = torch.as_tensor(norm_obs, dtype=torch.float32)
+        img = torch.as_tensor(image) if image is not None else None
+        mean, log_std, value = self.agent(o, img)
+        if deterministic:
+            action = mean
+        else:
+            noise = torch.randn(mean.shape, generator=self.generator)
+            action = mean + log_std.exp() * noise
+        return action.numpy(), gaussian_log_prob(action, mean, log_std).numpy(), value.numpy()
+
+    @torch.no_grad()
+    def value(self, obs: np.ndarray, image: np.ndarray | None) -> np.ndarray:
+        img = torch.as_tensor(image) if image is not None else None
+        return self.agent(torch.as_tensor(self.normalize(obs), dtype=torch.float32), img)[2].numpy()
+
+    # -- one iteration -------------------------------------------------------------------------
+    def collect(self) -> tuple[dict, list[dict]]:
+        cfg, env, T, N = self.config, self.env, self.rollout_steps, self.config.num_envs
+        seeds = [int(np.random.SeedSequence([cfg.seed, self.iteration_done, i]).generate_state(1)[0])
+                 for i in range(N)]
+        obs, image = env.reset(seeds)
+        buf = {k: [] for k in ("obs", "raw_obs", "image", "action", "logp", "value", "reward",
+                               "ret", "next_value", "term", "end")}
+        ret = np.zeros(N)
+        episodes: list[dict] = []
+        for _ in range(T):
+            norm_obs = self.normalize(obs)  # the stats stay fixed during a rollout
+            action, logp, value = self._act(norm_obs, image)
+            nxt_obs, nxt_image, reward, term, trunc, final_obs, final_image, infos = env.step(action)
+            end = term | trunc
+            # V(s_{t+1}) of *this* episode: the next step's value, except where an episode ended
+            # (then V of its final observation; filled in below) -- one forward pass per step
+            next_value = np.full(N, np.nan)
+            if end.any():
+                next_value[end] = self.value(final_obs[end],
+                                             final_image[end] if final_image is not None else None)
+            ret = ret * cfg.gamma + reward  # discounted return so far, for the reward scale
+            buf["ret"].append(ret.copy())
+            ret[end] = 0.0
+            buf["raw_obs"].append(obs)
+            for key, val in (("obs", norm_obs), ("image", image), ("action", action), ("logp", logp),
+                             ("value", value), ("reward", reward), ("next_value", next_value),
+                             ("term", term), ("end", end)):
+                buf[key].append(val)
+            episodes += [i for i in infos if i is not None]
+            obs, image = nxt_obs, nxt_image
+        data = {k: (np.stack(v) if v[0] is not None else None) for k, v in buf.items()}
+        following = np.concatenate((data["value"][1:], self.value(obs, image)[None]), axis=0)
+        data["next_value"] = np.where(data["end"], data["next_value"], following)
+        if cfg.norm_obs:
+            self.obs_rms.update(data["raw_obs"].reshape(-1, env.obs_dim))
+        if cfg.norm_reward:  # one scale per rollout: the running std of the discounted return
+            self.ret_rms.update(data["ret"].ravel())
+            data["reward"] = data["reward"] / np.sqrt(self.ret_rms.var + 1e-8)
+        return data, episodes
+
+    def update(self, data: dict) -> dict:
+        cfg = self.config
+        adv, returns = compute_gae(data["reward"], data["value"], data["next_value"],
+                                   data["term"].astype(float), data["end"].astype(float),
+                                   cfg.gamma, cfg.gae_lambda)
+        flat = lambda x: torch.as_tensor(x.reshape(self.batch, *x.shape[2:]))  # noqa: E731
+        obs = torch.as_tensor(data["obs"].reshape(self.batch, -1), dtype=torch.float32)
+        image = flat(data["image"]) if data["image"] is not None else None
+        act, old_logp = flat(data["action"]).float(), flat(data["logp"]).float()
+        old_v, adv_t, ret_t = flat(data["value"]).float(), flat(adv).float(), flat(returns).float()
+        if cfg.anneal_lr:
+            frac = 1.0 - self.iteration_done / self.iterations
+            for group in self.optimizer.param_groups:
+                group["lr"] = frac * cfg.lr
+        mb = max(1, self.batch // cfg.minibatches)
+        stats: dict[str, list[float]] = {}
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(self.batch, generator=self.generator)
+            for start in range(0, self.batch, mb):
+                idx = perm[start:start + mb]
+                mean, log_std, v = self.agent(obs[idx], image[idx] if image is not None else None)
+                a = adv_t[idx]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                loss, s = ppo_loss(gaussian_log_prob(act[idx], mean, log_std), old_logp[idx], a,
+                                   v, old_v[idx], ret_t[idx], gaussian_entropy(log_std),
+                                   cfg.clip, cfg.value_clip, cfg.ent_coef, cfg.vf_coef)
+                self.optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.agent.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                for k, val in s.items():
+                    stats.setdefault(k, []).append(val)
+        out = {k: float(np.mean(v)) for k, v in stats.items()}
+        out["charts/learning_rate"] = self.optimizer.param_groups[0]["lr"]
+        out["charts/policy_std"] = float(self.agent.log_std.detach().exp().mean())
+        return out
+
+    def iteration(self) -> dict:
+        """Collect one rollout, update, and return the iteration's metrics row."""
+        t0 = time.perf_counter()
+        data, episodes = self.collect()
+        t1 = time.perf_counter()
+        row = self.update(data)
+        t2 = time.perf_counter()
+        self.iteration_done += 1
+        row.update({"iteration": self.iteration_done, "env_steps": self.iteration_done * self.batch,
+                    "charts/fps": self.batch / (t2 - t0),
+                    "charts/rollout_fps": self.batch / (t1 - t0),
+                    "charts/episodes": len(episodes)})
+        for key in ("return", "length", "success", "energy", "force_mean", "force_max",
+                    "joint_limit_hits", "collisions", "diverged"):
+            vals = [e[key] for e in episodes if key in e]
+            row[f"episode/{key}"] = float(np.mean(vals)) if vals else float("nan")
+        return row
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"agent": self.agent.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "obs_rms": self.obs_rms.state_dict(), "ret_rms": self.ret_rms.state_dict(),
+                "iteration_done": self.iteration_done, "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.obs_rms.load_state_dict(state["obs_rms"])
+        self.ret_rms.load_state_dict(state["ret_rms"])
+        self.iteration_done = state["iteration_done"]
+        self.generator.set_state(state["generator"])
+
+
+ProgressCallback = Callable[[dict], None]

@@ -1,0 +1,59 @@
+"""Videos of episodes for people: pretty rendering (shadows, meshes, anti-aliasing) via mediapy.
+
+The agent's own camera uses cheap settings (see the wiping task); these frames are for humans.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+FPS = 20  # one frame per control step (50 ms): real time
+
+
+def _ffmpeg() -> None:
+    import imageio_ffmpeg
+    import mediapy
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+
+
+def render_episode(env, policy: Callable, max_steps: int | None = None, camera: str = "overview",
+                   height: int = 360, width: int = 480) -> tuple[list[np.ndarray], list[dict]]:
+    """Run one episode with ``policy(env, timestep) -> action`` and render every control step.
+
+    Returns the frames (H x W x 3 uint8) and, per step, the reward terms and meters.
+    """
+    ts = env.reset()
+    physics = env.physics
+    frames = [physics.render(height, width, camera_id=camera)]
+    log = []
+    steps = 0
+    while not ts.last() and (max_steps is None or steps < max_steps):
+        ts = env.step(policy(env, ts))
+        steps += 1
+        frames.append(physics.render(height, width, camera_id=camera))
+        log.append({"step": steps, "reward": ts.reward, **env.task.last_reward_terms,
+                    "success": env.task.meters.success, "energy": env.task.meters.energy})
+    return frames, log
+
+
+def save_video(frames: list[np.ndarray], path: str | Path, fps: int = FPS) -> Path:
+    """Write frames to an mp4 (H.264 through imageio-ffmpeg's bundled ffmpeg)."""
+    import mediapy
+
+    _ffmpeg()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mediapy.write_video(str(path), frames, fps=fps)
+    return path
+
+
+def show_video(frames: list[np.ndarray], fps: int = FPS, **kwargs):
+    """Show frames inline in a notebook (embedded, so the exported HTML plays it)."""
+    import mediapy
+
+    _ffmpeg()
+    return mediapy.show_video(frames, fps=fps, **kwargs)
