@@ -1,0 +1,148 @@
+"""PPO: GAE and loss against hand-worked values; learning, determinism, resume, bad input."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from vicesbook.experiments import train as train_module
+from vicesbook.experiments.evaluate import Policy, evaluate
+from vicesbook.experiments.train import load_checkpoint, train
+from vicesbook.rl.ppo import PPOConfig, compute_gae, ppo_loss
+
+TOY = {"num_envs": 2, "rollout_steps": 100, "epochs": 4, "minibatches": 4, "lr": 1e-3,
+       "norm_reward": False}
+WALL_CLOCK = ["charts/fps", "charts/rollout_fps"]
+
+
+def test_gae_by_hand_truncated_episode():
+    r, v = np.array([[1.0], [2.0], [3.0]]), np.array([[0.5], [1.0], [1.5]])
+    nv = np.array([[1.0], [1.5], [2.0]])  # V(s_{t+1}); at t = 2 V of the final (truncated) obs
+    term, end = np.zeros((3, 1)), np.array([[0.0], [0.0], [1.0]])
+    adv, ret = compute_gae(r, v, nv, term, end, gamma=0.9, lam=0.5)
+    # delta_2 = 3 + 0.9 * 2.0 - 1.5 = 3.3;  A_2 = 3.3 (bootstrapped: truncation)
+    # delta_1 = 2 + 0.9 * 1.5 - 1.0 = 2.35; A_1 = 2.35 + 0.45 * 3.3 = 3.835
+    # delta_0 = 1 + 0.9 * 1.0 - 0.5 = 1.4;  A_0 = 1.4 + 0.45 * 3.835 = 3.12575
+    np.testing.assert_allclose(adv[:, 0], [3.12575, 3.835, 3.3])
+    np.testing.assert_allclose(ret, adv + v)
+
+
+def test_gae_by_hand_terminated_episode():
+    r, v = np.array([[1.0], [2.0], [3.0]]), np.array([[0.5], [1.0], [1.5]])
+    nv = np.array([[1.0], [1.5], [2.0]])
+    term = end = np.array([[0.0], [0.0], [1.0]])
+    adv, _ = compute_gae(r, v, nv, term, end, gamma=0.9, lam=0.5)
+    # delta_2 = 3 - 1.5 = 1.5 (no bootstrap); A_1 = 2.35 + 0.45 * 1.5; A_0 = 1.4 + 0.45 A_1
+    np.testing.assert_allclose(adv[:, 0], [1.4 + 0.45 * 3.025, 3.025, 1.5])
+
+
+def test_gae_stops_at_an_episode_boundary():
+    r, v = np.array([[1.0], [2.0]]), np.array([[0.5], [1.0]])
+    nv = np.array([[0.7], [1.5]])  # 0.7: V of episode 1's final obs, not of episode 2's first
+    adv, _ = compute_gae(r, v, nv, np.zeros((2, 1)), np.array([[1.0], [0.0]]), 0.9, 0.5)
+    np.testing.assert_allclose(adv[:, 0], [1 + 0.9 * 0.7 - 0.5, 2 + 0.9 * 1.5 - 1.0])
+
+
+def test_ppo_loss_by_hand():
+    new_lp, old_lp = torch.log(torch.tensor([1.5, 0.5])), torch.zeros(2)
+    adv = torch.tensor([1.0, -1.0])
+    new_v, old_v, returns = torch.tensor([1.0, 2.0]), torch.tensor([3.0, 0.0]), torch.zeros(2)
+    ent = torch.ones(2)
+    # policy: min(1.5 * 1, 1.2 * 1) = 1.2 ; min(0.5 * -1, 0.8 * -1) = -0.8 -> -(1.2 - 0.8) / 2
+    loss, s = ppo_loss(new_lp, old_lp, adv, new_v, old_v, returns, ent, 0.2, None, 0.01, 0.5)
+    assert s["losses/policy"] == pytest.approx(-0.2)
+    assert s["losses/value"] == pytest.approx(0.5 * (1 + 4) / 2)
+    assert loss.item() == pytest.approx(-0.2 + 0.5 * 1.25 - 0.01)
+    # value clip 0.5: sample 0's clipped value 3 - 0.5 = 2.5 errs more (6.25 > 1): max is kept
+    _, s = ppo_loss(new_lp, old_lp, adv, new_v, old_v, returns, ent, 0.2, 0.5, 0.01, 0.5)
+    assert s["losses/value"] == pytest.approx(0.5 * (6.25 + 4) / 2)
+    assert s["losses/clip_fraction"] == pytest.approx(1.0)  # both ratios outside [0.8, 1.2]
+
+
+def _toy(tmp_path, name, steps=20_000, **kw):
+    return train("toy", seed=0, steps=steps, out=tmp_path / name, workers=0, ppo_options=TOY,
+                 show_progress=False, **kw)
+
+
+def test_short_training_improves_and_repeats_bit_identically(tmp_path):
+    a = _toy(tmp_path, "a")
+    first, last = a["episode/return"].iloc[:3].mean(), a["episode/return"].iloc[-3:].mean()
+    assert last > first + 5.0  # e.g. -25 -> -6: the point mass is brought to rest at 0
+    b = _toy(tmp_path, "b")
+    pd.testing.assert_frame_equal(a.drop(columns=WALL_CLOCK), b.drop(columns=WALL_CLOCK))
+
+
+def test_worker_processes_do_not_change_the_result(tmp_path):
+    a = train("toy", steps=2000, out=tmp_path / "w0", workers=0, ppo_options=TOY,
+              show_progress=False)
+    b = train("toy", steps=2000, out=tmp_path / "w2", workers=2, ppo_options=TOY,
+              show_progress=False)
+    pd.testing.assert_frame_equal(a.drop(columns=WALL_CLOCK), b.drop(columns=WALL_CLOCK))
+
+
+def test_resume_reproduces_the_uninterrupted_table(tmp_path):
+    full = _toy(tmp_path, "full", steps=3000)
+    part = _toy(tmp_path, "part", steps=3000, stop_after_iterations=6)
+    assert len(part) == 6 and not (tmp_path / "part" / "done.json").exists()
+    resumed = _toy(tmp_path, "part", steps=3000, resume=True)
+    assert (tmp_path / "part" / "done.json").exists()
+    pd.testing.assert_frame_equal(full.drop(columns=WALL_CLOCK), resumed.drop(columns=WALL_CLOCK))
+    on_disk = pd.read_csv(tmp_path / "part" / "metrics.csv")
+    assert len(on_disk) == len(full)
+
+
+def test_a_checkpoint_killed_mid_write_is_never_loaded(tmp_path, monkeypatch):
+    _toy(tmp_path, "k", steps=3000, stop_after_iterations=2)
+    good = load_checkpoint(tmp_path / "k" / "checkpoint.pt")
+
+    def dying_save(obj, f):  # writes half a checkpoint, then the process "dies"
+        f.write(b"PK\x03\x04 half a zip")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module.torch, "save", dying_save)
+    with pytest.raises(KeyboardInterrupt):
+        _toy(tmp_path, "k", steps=3000, resume=True)
+    monkeypatch.undo()
+    after = load_checkpoint(tmp_path / "k" / "checkpoint.pt")  # still the last good one
+    assert after["learner"]["iteration_done"] == good["learner"]["iteration_done"] == 2
+    resumed = _toy(tmp_path, "k", steps=3000, resume=True)
+    assert len(resumed) == 15
+    (tmp_path / "k" / "checkpoint.pt").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="not a readable vicesbook checkpoint"):
+        load_checkpoint(tmp_path / "k" / "checkpoint.pt")
+
+
+def test_bad_input_names_the_valid_choices(tmp_path):
+    with pytest.raises(ValueError, match="unknown task 'dor'"):
+        train("dor", out=tmp_path / "x", show_progress=False)
+    with pytest.raises(ValueError, match="unknown action space 'vice'; choose one of"):
+        train("door", action_space="vice", out=tmp_path / "x", show_progress=False)
+    with pytest.raises(ValueError, match="unknown robot 'ur5'; choose one of panda, sawyer"):
+        train("door", robot="ur5", out=tmp_path / "x", show_progress=False)
+    with pytest.raises(ValueError, match="steps must be a positive"):
+        train("toy", steps=-5, out=tmp_path / "x", show_progress=False)
+    with pytest.raises(ValueError, match="unknown PPO option"):
+        train("toy", steps=100, out=tmp_path / "x", ppo_options={"lrr": 1.0}, show_progress=False)
+
+
+def test_checkpoint_from_another_action_space_is_refused(tmp_path):
+    out = tmp_path / "pf"
+    train("path_following", action_space="ee_medium", steps=400, out=out, workers=0,
+          ppo_options={"num_envs": 1, "rollout_steps": 200, "minibatches": 2, "epochs": 1},
+          show_progress=False)
+    with pytest.raises(ValueError, match="action_space='ee_medium'.*action_space='vices'"):
+        train("path_following", action_space="vices", steps=400, out=out, resume=True,
+              workers=0, ppo_options={"num_envs": 1, "rollout_steps": 200}, show_progress=False)
+    with pytest.raises(ValueError, match="trained in action space 'ee_medium'.*'vices'"):
+        evaluate(out / "checkpoint.pt", action_space="vices", episodes=1)
+    # zero-shot on the other robot: runs, and reports the paper's metrics
+    table = evaluate(out / "checkpoint.pt", robot="sawyer", episodes=1)
+    assert table["robot"].iloc[0] == "sawyer" and table["trained_on"].iloc[0] == "panda"
+    assert {"success", "energy", "force_mean", "joint_limit_hits"} <= set(table.columns)
+    assert np.isfinite(table["energy"].iloc[0]) and table["energy"].iloc[0] > 0
+    assert Policy(out / "checkpoint.pt").env_spec["action_space"] == "ee_medium"
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError, match="num_envs must be >= 1"):
+        PPOConfig(num_envs=0)

@@ -1,0 +1,166 @@
+"""Sweeps: train every task x action space x robot x seed of a grid; resumable, fault-tolerant.
+
+    python -m vicesbook sweep --tasks door --action-spaces vices ee_medium --seeds 0 1 2 \\
+        --steps 1000000 --name door_grid [--backend ray --ray-address auto]
+
+Each run lives in ``runs_dir/<task>/<action_space>/<robot>/seed<k>`` (see
+:mod:`vicesbook.experiments.train`). A run with ``done.json`` is skipped; an unfinished one is
+resumed; a failing one is reported (status ``failed`` and its error) without stopping the others.
+The results land in ``data/sweeps/<name>.csv`` (one row per run: status, final metrics, code
+version) and ``data/sweeps/<name>_curves.csv`` (every iteration of every run, tidy).
+
+Backends: ``local`` runs each training as its own ``python -m vicesbook train`` process,
+``parallel`` at a time; ``ray`` sends the same function to a Ray cluster (``ray_address=None``
+starts a local Ray instance), no code change.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+from tqdm.auto import tqdm
+
+from vicesbook.experiments.provenance import code_version
+
+ROOT = Path(__file__).resolve().parents[2]
+FINAL_WINDOW = 5  # iterations averaged for a run's final metrics
+GRID_KEYS = ("tasks", "action_spaces", "robots", "seeds", "steps", "name", "runs_dir",
+             "backend", "parallel", "workers", "ray_address", "task_options", "ppo")
+
+
+@dataclass
+class Grid:
+    """A sweep: the cross product of ``tasks x action_spaces x robots x seeds``."""
+
+    tasks: list[str]
+    action_spaces: list[str] = field(default_factory=lambda: ["vices"])
+    robots: list[str] = field(default_factory=lambda: ["panda"])
+    seeds: list[int] = field(default_factory=lambda: [0])
+    steps: int = 1_000_000
+    name: str = "sweep"
+    runs_dir: str = str(ROOT / "data" / "runs")
+    task_options: dict = field(default_factory=dict)
+    ppo: dict = field(default_factory=dict)
+    workers: int | None = None
+
+    def runs(self) -> list[dict]:
+        return [{"task": t, "action_space": a, "robot": r, "seed": s}
+                for t, a, r, s in itertools.product(self.tasks, self.action_spaces, self.robots,
+                                                    self.seeds)]
+
+    def run_dir(self, run: dict) -> Path:
+        return (Path(self.runs_dir) / run["task"] / run["action_space"] / run["robot"]
+                / f"seed{run['seed']}")
+
+
+def run_one(grid: Grid, run: dict) -> dict:
+    """Train one run in a subprocess (resuming it if unfinished); never raises."""
+    out = grid.run_dir(run)
+    row = {**run, "run_dir": str(out)}
+    if (out / "done.json").exists():
+        return {**row, "status": "skipped (finished)", "error": ""}
+    cmd = [sys.executable, "-m", "vicesbook", "train", "--task", run["task"], "--robot",
+           run["robot"], "--action-space", run["action_space"], "--seed", str(run["seed"]),
+           "--steps", str(grid.steps), "--out", str(out),
+           "--task-options", json.dumps(grid.task_options), "--ppo", json.dumps(grid.ppo)]
+    if grid.workers is not None:
+        cmd += ["--workers", str(grid.workers)]
+    if (out / "checkpoint.pt").exists():
+        cmd.append("--resume")
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+        return {**row, "status": "failed", "error": lines[-1] if lines else f"exit {proc.returncode}"}
+    return {**row, "status": "ok", "error": ""}
+
+
+def _summarise(grid: Grid, results: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    rows, curves = [], []
+    for res in results:
+        metrics = Path(res["run_dir"]) / "metrics.csv"
+        row = dict(res)
+        if metrics.exists():
+            table = pd.read_csv(metrics)
+            curves.append(table)
+            tail = table.tail(FINAL_WINDOW)
+            row["env_steps"] = int(table["env_steps"].iloc[-1])
+            for key in ("return", "success", "energy", "force_mean", "force_max",
+                        "joint_limit_hits"):
+                if f"episode/{key}" in tail:
+                    row[f"final_{key}"] = float(tail[f"episode/{key}"].mean())
+        rows.append(row)
+    summary = pd.DataFrame(rows)
+    summary["sweep"] = grid.name
+    summary["code_version"] = code_version()
+    return summary, (pd.concat(curves, ignore_index=True) if curves else pd.DataFrame())
+
+
+def sweep(grid: Grid, backend: str = "local", parallel: int | None = None,
+          ray_address: str | None = None, out_dir: str | Path | None = None,
+          show_progress: bool = True) -> pd.DataFrame:
+    """Run the grid; returns the summary table (also written under ``data/sweeps``)."""
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; choose one of local, ray")
+    runs = grid.runs()
+    bar = tqdm(total=len(runs), unit="run", desc=f"sweep {grid.name}", disable=not show_progress)
+    results: list[dict] = []
+    if backend == "local":
+        with ThreadPoolExecutor(max_workers=parallel or 1) as pool:
+            for res in pool.map(lambda r: run_one(grid, r), runs):
+                results.append(res)
+                bar.update(1)
+    else:
+        import ray
+
+        ray.init(address=ray_address, ignore_reinit_error=True, include_dashboard=False,
+                 log_to_driver=False)
+        remote = ray.remote(num_cpus=1)(run_one)
+        pending = [remote.remote(grid, r) for r in runs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            results.append(ray.get(done[0]))
+            bar.update(1)
+    bar.close()
+    order = {tuple(r.values()): i for i, r in enumerate(runs)}
+    results.sort(key=lambda r: order[(r["task"], r["action_space"], r["robot"], r["seed"])])
+    summary, curves = _summarise(grid, results)
+    out_dir = Path(out_dir) if out_dir else ROOT / "data" / "sweeps"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary.to_csv(out_dir / f"{grid.name}.csv", index=False)
+    if not curves.empty:
+        curves.to_csv(out_dir / f"{grid.name}_curves.csv", index=False)
+    failed = summary[summary["status"] == "failed"]
+    for _, row in failed.iterrows():
+        print(f"FAILED {row['task']}/{row['action_space']}/{row['robot']}/seed{row['seed']}: "
+              f"{row['error']}", file=sys.stderr)
+    return summary
+
+
+def sweep_from_args(args) -> pd.DataFrame:
+    """The ``python -m vicesbook sweep`` entry point: a JSON config file and/or flags."""
+    values: dict = {}
+    if args.config:
+        values = json.loads(Path(args.config).read_text())
+        unknown = sorted(set(values) - set(GRID_KEYS))
+        if unknown:
+            raise ValueError(f"unknown sweep key(s) {', '.join(unknown)} in {args.config}; "
+                             f"valid: {', '.join(GRID_KEYS)}")
+    for key in ("tasks", "action_spaces", "robots", "seeds", "steps", "name", "runs_dir",
+                "workers"):
+        if getattr(args, key) is not None:
+            values[key] = getattr(args, key)
+    backend = values.pop("backend", args.backend)
+    parallel = values.pop("parallel", args.parallel)
+    ray_address = values.pop("ray_address", args.ray_address)
+    if "tasks" not in values:
+        raise ValueError("a sweep needs --tasks (or 'tasks' in --config)")
+    summary = sweep(Grid(**values), backend, parallel, ray_address)
+    print(summary[["task", "action_space", "robot", "seed", "status"]].to_string(index=False))
+    return summary
