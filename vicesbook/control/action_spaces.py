@@ -110,12 +110,21 @@ class ActionSpace:
     name: ClassVar[str]
     fields: tuple[Field, ...]
 
-    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS) -> None:
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS,
+                 interpolate: bool = True) -> None:
         if n_substeps < 1:
             raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
         self.n_substeps = n_substeps
         self.n_joints = home.q.size
         self.home = home
+        self.interpolate = interpolate
+
+    def _schedule(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """Per-substep rows from ``start`` to ``end``: linear (the paper), or, with
+        ``interpolate=False``, a zero-order hold that jumps to ``end`` at once (for comparison)."""
+        if self.interpolate:
+            return linear_schedule(start, end, self.n_substeps)
+        return np.tile(np.asarray(end, dtype=float), (self.n_substeps,) + (1,) * np.ndim(end))
 
     # --- layout -------------------------------------------------------------------------------
     @property
@@ -206,8 +215,9 @@ class JointTorque(ActionSpace):
 
     name = "joint_torque"
 
-    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
-        super().__init__(home, n_substeps)
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate)
         self.config = _check_config(JointTorqueConfig, options)
         limit = np.asarray(self.config.fraction) * home.torque_limit
         self.fields = (Field("torque", -limit, limit, "N m", doc="torque added to gravity/Coriolis"),)
@@ -218,7 +228,7 @@ class JointTorque(ActionSpace):
 
     def plan(self, action, state: RobotState) -> None:
         tau_des = self.decode(action)["torque"]
-        self._tau = linear_schedule(self._prev, tau_des, self.n_substeps)
+        self._tau = self._schedule(self._prev, tau_des)
         self._prev = tau_des
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
@@ -248,8 +258,9 @@ class JointVelocity(ActionSpace):
 
     name = "joint_velocity"
 
-    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
-        super().__init__(home, n_substeps)
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate)
         self.config = _check_config(JointVelocityConfig, options)
         v = self.config.max_velocity * np.ones(self.n_joints)
         self.fields = (Field("velocity", -v, v, "rad/s", doc="desired joint velocity"),)
@@ -261,7 +272,7 @@ class JointVelocity(ActionSpace):
 
     def plan(self, action, state: RobotState) -> None:
         qdot_des = self.decode(action)["velocity"]
-        self._qdot = linear_schedule(self._prev, qdot_des, self.n_substeps)
+        self._qdot = self._schedule(self._prev, qdot_des)
         self._prev = qdot_des
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
@@ -298,8 +309,9 @@ class JointPosition(ActionSpace):
     name = "joint_position"
     variable = False
 
-    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
-        super().__init__(home, n_substeps)
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate)
         self.config = c = _check_config(JointImpedanceConfig, options)
         d = c.max_delta * np.ones(self.n_joints)
         fields = [Field("delta_q", -d, d, "rad", doc="q_des - q")]
@@ -330,9 +342,9 @@ class JointPosition(ActionSpace):
         """Interpolate from the previous goal and gains to these (absolute joint positions)."""
         q0, kp0, zeta0 = self._prev
         n = self.n_substeps
-        self._q = linear_schedule(q0, q_goal, n)
-        self._kp = linear_schedule(kp0, kp, n)
-        self._kd = 2.0 * linear_schedule(zeta0, zeta, n) * np.sqrt(self._kp)
+        self._q = self._schedule(q0, q_goal)
+        self._kp = self._schedule(kp0, kp)
+        self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
         self._prev = (np.asarray(q_goal, float).copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
@@ -387,8 +399,9 @@ class EEImpedance(ActionSpace):
     preset_kp: ClassVar[float] = 150.0
     variable: ClassVar[bool] = False
 
-    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, **options) -> None:
-        super().__init__(home, n_substeps)
+    def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate)
         self.config = c = _check_config(EEImpedanceConfig, options)
         dp, dr = c.max_delta_pos * np.ones(3), c.max_delta_ori * np.ones(3)
         fields = [Field("delta_pos", -dp, dp, "m", doc="p_goal - p, world frame"),
@@ -428,10 +441,11 @@ class EEImpedance(ActionSpace):
         """Interpolate from the previous goal and gains to these (absolute, world frame)."""
         p0, q0, kp0, zeta0 = self._prev
         n = self.n_substeps
-        self._pos = linear_schedule(p0, pos_goal, n)
-        self._quat = slerp_schedule(q0, quat_goal, n)
-        self._kp = linear_schedule(kp0, kp, n)
-        self._kd = 2.0 * linear_schedule(zeta0, zeta, n) * np.sqrt(self._kp)
+        self._pos = self._schedule(p0, pos_goal)
+        self._quat = (slerp_schedule(q0, quat_goal, n) if self.interpolate
+                      else np.tile(quat_goal, (n, 1)))
+        self._kp = self._schedule(kp0, kp)
+        self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
         self._prev = (np.asarray(pos_goal, float).copy(), self._quat[-1].copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
@@ -480,7 +494,11 @@ JOINT_SPACES = ("joint_torque", "joint_velocity", "joint_position", "joint_imped
 
 def make_action_space(name: str, home: RobotState, n_substeps: int = N_SUBSTEPS,
                       **options) -> ActionSpace:
-    """Build an action space by name for an arm whose home-pose state is ``home``."""
+    """Build an action space by name for an arm whose home-pose state is ``home``.
+
+    ``options``: the fields of the space's config dataclass, plus ``interpolate`` (default True:
+    linear interpolation of targets and gains over the substeps; False: zero-order hold).
+    """
     try:
         cls = ACTION_SPACES[name]
     except KeyError:

@@ -103,3 +103,15 @@ def ee_impedance(state: RobotState, pos_goal: np.ndarray, quat_goal: np.ndarray,
         a0 = posture.kp * (posture.q0 - state.q) - posture.kd * state.qdot
         tau = jac.T @ lambda_solve(state.lambda_inv, a - jac @ a0) + state.mass_matrix @ a0
     return saturate(tau + state.bias, state)
+
+
+def jacobian_transpose_impedance(state: RobotState, pos_goal: np.ndarray, quat_goal: np.ndarray,
+                                 kp: np.ndarray, kd: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    """The law *without* Lambda, for comparison: ``tau = J^T (m * a) + h``, saturated.
+
+    ``mass`` (6,) is a constant diagonal stand-in for Lambda (kg, kg m^2). Because the true
+    operational-space inertia is neither diagonal nor constant, the axes stay coupled: a
+    straight-line step then follows a curved path (see notebook 01).
+    """
+    a = ee_acceleration(state, pos_goal, quat_goal, kp, kd)
+    return saturate(state.jac_world.T @ (mass * a) + state.bias, state)

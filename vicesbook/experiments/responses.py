@@ -1,0 +1,93 @@
+"""Closed-loop experiments on an arm in free space, for the notebooks: step responses, gain
+grids, torque traces. Each runs the real 500 Hz loop of :mod:`vicesbook.control.loop`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from vicesbook.control import free_space_controller
+from vicesbook.control.operational import jacobian_transpose_impedance
+from vicesbook.robots.arm import PHYSICS_TIMESTEP
+
+SETTLE_TOLERANCE = 0.02  # settling: within 2 % of the step size for good
+
+
+def step_response(robot: str = "panda", distance: float = 0.1, axis: int | np.ndarray = 0,
+                  kp: float = 150.0, zeta: float = 1.0, duration: float = 2.0,
+                  law: str = "operational") -> pd.DataFrame:
+    """A ``distance`` (m) end-effector step along ``axis`` (index or unit vector), held for
+    ``duration`` s, with stiffness ``kp`` (1/s^2) and damping ratio ``zeta`` on every axis.
+
+    ``law``: ``operational`` (the Lambda-scaled law of ``ee_medium`` / ``vices``) or
+    ``jacobian_transpose`` (no Lambda: one constant mass per translation / rotation, the mean of
+    Lambda's diagonal at the start).
+    Returns one row per physics step: time, position relative to the start, distance along the
+    step direction and off the straight line, all in m.
+    """
+    if law not in ("operational", "jacobian_transpose"):
+        raise ValueError(f"unknown law {law!r}; choose one of operational, jacobian_transpose")
+    direction = np.eye(3)[axis] if np.ndim(axis) == 0 else np.asarray(axis, float)
+    direction = direction / np.linalg.norm(direction)
+    c = free_space_controller(robot, "ee_medium")
+    s0 = c.read_state()
+    p0, q0 = s0.ee_pos_world.copy(), s0.ee_quat_world.copy()
+    goal = p0 + distance * direction
+    kp_v, zeta_v = np.full(6, kp), np.full(6, zeta)
+    kd_v = 2 * zeta_v * np.sqrt(kp_v)
+    lam = np.diag(s0.operational_inertia())
+    mass = np.concatenate((np.full(3, lam[:3].mean()), np.full(3, lam[3:].mean())))
+    rows = []
+    for k in range(int(round(duration / PHYSICS_TIMESTEP))):
+        if law == "operational":
+            state = c.substep(k % c.n_substeps,
+                              lambda s: c.space.set_goal(goal, q0, kp_v, zeta_v))
+        else:  # same loop, another torque law
+            import mujoco
+
+            m, d = c.physics.model.ptr, c.physics.data.ptr
+            mujoco.mj_step1(m, d)
+            state = c.reader.read(d)
+            d.ctrl[c._ctrl] = jacobian_transpose_impedance(state, goal, q0, kp_v, kd_v, mass)
+            mujoco.mj_step2(m, d)
+        rel = state.ee_pos_world - p0
+        along = float(rel @ direction)
+        rows.append({"t": k * PHYSICS_TIMESTEP, "x": rel[0], "y": rel[1], "z": rel[2],
+                     "along": along, "off_line": float(np.linalg.norm(rel - along * direction)),
+                     "error": float(np.linalg.norm(state.ee_pos_world - goal))})
+    return pd.DataFrame(rows)
+
+
+def step_metrics(response: pd.DataFrame, distance: float = 0.1) -> dict:
+    """Overshoot (% of the step), 2 % settling time (s), final error and path deviation (m)."""
+    outside = response.index[response["error"] > SETTLE_TOLERANCE * distance]
+    settle = response["t"].iloc[outside[-1] + 1] if len(outside) and outside[-1] + 1 < len(
+        response) else (0.0 if not len(outside) else np.nan)
+    return {"overshoot_pct": max(0.0, 100 * (response["along"].max() - distance) / distance),
+            "settling_time_s": float(settle), "final_error_m": float(response["error"].iloc[-1]),
+            "max_off_line_m": float(response["off_line"].max())}
+
+
+def gain_grid(robot: str, kps, zetas, distance: float = 0.1, duration: float = 2.0) -> pd.DataFrame:
+    """Step metrics over a grid of stiffness x damping ratio (one row per pair)."""
+    rows = []
+    for kp in kps:
+        for zeta in zetas:
+            metrics = step_metrics(step_response(robot, distance, 0, kp, zeta, duration), distance)
+            rows.append({"kp": kp, "zeta": zeta, **metrics})
+    return pd.DataFrame(rows)
+
+
+def torque_trace(robot: str, action_space: str, actions: np.ndarray,
+                 interpolate: bool = True) -> pd.DataFrame:
+    """Joint torques at every physics step for a sequence of policy actions (one row each)."""
+    c = free_space_controller(robot, action_space, interpolate=interpolate)
+    rows = []
+    for i, action in enumerate(actions):
+        a = c.space.validate(action)
+        for k in range(c.n_substeps):
+            c.substep(k, lambda s: c.space.plan(a, s))
+            rows.append({"t": (i * c.n_substeps + k) * PHYSICS_TIMESTEP,
+                         **{f"tau{j + 1}": float(v) for j, v in enumerate(c.last_torque)}})
+    return pd.DataFrame(rows)
