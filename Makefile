@@ -17,11 +17,12 @@ $(STAMP): environment.txt pyproject.toml
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+# VICESBOOK_QUICK=1: the notebooks' quick mode (small budgets), as in CI
 test: $(STAMP)
-	$(PY) -m pytest -q
+	VICESBOOK_QUICK=1 $(PY) -m pytest -q
 
 run: $(STAMP)
-	$(PY) -m vicesbook.experiments.main_job
+	$(PY) -m vicesbook.experiments.main_job $(RUN_ARGS)
 
 bench: $(STAMP)
 	$(PY) tests/benchmarks/bench_action_spaces.py
