@@ -92,8 +92,9 @@ class Arena(composer.Arena):
         root.worldbody.add("geom", name="pedestal", type="cylinder", size=[0.12, BASE_POS[2] / 2],
                            pos=[BASE_POS[0], BASE_POS[1], BASE_POS[2] / 2],
                            rgba=[0.3, 0.3, 0.35, 1], contype=0, conaffinity=0, group=1)
-        root.worldbody.add("camera", name="overview", pos=[1.9, -1.3, 1.9],
-                           xyaxes=[0.56, 0.83, 0, -0.42, 0.28, 0.86], fovy=45)
+        # looks at the workspace in front of the arm (0.4, 0.05, 1.0) from the front right
+        root.worldbody.add("camera", name="overview", pos=[1.25, -0.85, 1.55],
+                           xyaxes=[0.727, 0.687, 0, -0.279, 0.295, 0.914], fovy=45)
 
 
 class ContactForceMeter:
@@ -154,6 +155,8 @@ class ControlledTask(composer.Task):
         terminate_on_joint_limit: end the episode (with the limit penalty) at a joint limit.
         action_space_options: options for the action space's config dataclass.
     """
+
+    video_camera = "overview"  # the camera videos for people use by default
 
     def __init__(self, robot: str, action_space: str, tool: str | None, time_limit: float,
                  terminate_on_joint_limit: bool = True,

@@ -49,6 +49,7 @@ FORCE_WEIGHT = 1.0
 COLLISION_PENALTY = 1.0
 JOINT_LIMIT_PENALTY = 10.0
 TIME_LIMIT = 10.0  # s: 200 control steps
+XYAXES_SIDE = [0.982, -0.189, 0, 0.083, 0.433, 0.898]  # camera looking at (0.5, 0.05, 0.95)
 
 
 class Door(composer.Entity):
@@ -107,9 +108,15 @@ class DoorOpening(ControlledTask):
         super().__init__(robot, action_space, tool="closed_gripper", time_limit=time_limit,
                          terminate_on_joint_limit=True, action_space_options=action_space_options)
 
+    video_camera = "door_side"
+
     def _build_scene(self) -> None:
         self.door = Door()
         self._door_frame = self._arena.attach(self.door)
+        # from the side of the leaf: the cage, the handle and the opening door in view
+        self._arena.mjcf_model.worldbody.add(
+            "camera", name="door_side", pos=[0.25, -1.25, 1.6], fovy=45,
+            xyaxes=XYAXES_SIDE)
 
     def environment_geoms(self) -> list:
         return list(self.door.mjcf_model.find_all("geom"))

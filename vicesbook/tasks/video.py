@@ -20,12 +20,14 @@ def _ffmpeg() -> None:
     mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
 
 
-def render_episode(env, policy: Callable, max_steps: int | None = None, camera: str = "overview",
+def render_episode(env, policy: Callable, max_steps: int | None = None, camera: str | None = None,
                    height: int = 360, width: int = 480) -> tuple[list[np.ndarray], list[dict]]:
     """Run one episode with ``policy(env, timestep) -> action`` and render every control step.
 
-    Returns the frames (H x W x 3 uint8) and, per step, the reward terms and meters.
+    ``camera``: default the task's ``video_camera``. Returns the frames (H x W x 3 uint8) and,
+    per step, the reward terms and meters.
     """
+    camera = camera or getattr(env.task, "video_camera", "overview")
     ts = env.reset()
     physics = env.physics
     frames = [physics.render(height, width, camera_id=camera)]
