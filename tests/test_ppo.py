@@ -146,3 +146,24 @@ def test_checkpoint_from_another_action_space_is_refused(tmp_path):
 def test_config_rejects_nonsense():
     with pytest.raises(ValueError, match="num_envs must be >= 1"):
         PPOConfig(num_envs=0)
+
+
+def test_command_line_reports_bad_input_and_trains(tmp_path):
+    import subprocess
+    import sys
+
+    bad = subprocess.run([sys.executable, "-m", "vicesbook", "train", "--task", "door",
+                          "--action-space", "vice", "--out", str(tmp_path / "x")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "unknown action space 'vice'; choose one of joint_torque" in bad.stderr
+    ok = subprocess.run([sys.executable, "-m", "vicesbook", "train", "--task", "toy", "--steps",
+                         "400", "--workers", "0", "--out", str(tmp_path / "t"), "--ppo",
+                         '{"num_envs": 2, "rollout_steps": 100, "minibatches": 2}'],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert "trained 400 steps" in ok.stdout
+    again = subprocess.run([sys.executable, "-m", "vicesbook", "train", "--task", "toy",
+                            "--steps", "400", "--out", str(tmp_path / "t")],
+                           capture_output=True, text=True)
+    assert again.returncode == 2 and "--resume" in again.stderr

@@ -71,7 +71,7 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
             ts = env.step(policy(ts.observation))
             total += ts.reward
             if frames is not None:
-                frames.append(env.physics.render(360, 480, camera_id="overview"))
+                frames.append(env.physics.render(360, 480, camera_id=env.task.video_camera))
         row = {"episode": episode, "return": total, "robot": env_spec.robot,
                "trained_on": trained_on, "task": env_spec.task,
                "action_space": env_spec.action_space}
