@@ -83,8 +83,11 @@ def ee_acceleration(state: RobotState, pos_goal: np.ndarray, quat_goal: np.ndarr
         pos_goal: desired position, m (world). quat_goal: desired orientation (w x y z, world).
         kp: stiffness per axis [x y z rx ry rz], 1/s^2. kd: damping per axis, 1/s.
     """
-    error = np.concatenate((pos_goal - state.ee_pos_world,
-                            orientation_error(quat_goal, state.ee_quat_world)))
+    error = np.empty(6)
+    np.subtract(pos_goal, state.ee_pos_world, out=error[:3])
+    local = np.empty(3)
+    mujoco.mju_subQuat(local, quat_goal, state.ee_quat_world)  # see orientation_error
+    mujoco.mju_rotVecQuat(error[3:], local, state.ee_quat_world)
     return kp * error - kd * state.ee_twist_world
 
 
