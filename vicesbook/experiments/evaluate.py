@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from vicesbook.experiments.provenance import code_version
 from vicesbook.experiments.train import load_checkpoint
 from vicesbook.rl.ppo import Agent, PPOConfig, RunningMeanStd
 from vicesbook.rl.workers import EnvSpec, flatten
@@ -61,6 +62,7 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     trained_on = spec["robot"]
     spec["robot"] = robot or trained_on
     env_spec = EnvSpec(**spec)
+    version = code_version()
     rows = []
     for episode in range(episodes):
         env = env_spec.make(seed=seed + episode)
@@ -72,9 +74,10 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
             total += ts.reward
             if frames is not None:
                 frames.append(env.physics.render(360, 480, camera_id=env.task.video_camera))
-        row = {"episode": episode, "return": total, "robot": env_spec.robot,
-               "trained_on": trained_on, "task": env_spec.task,
-               "action_space": env_spec.action_space}
+        row = {"episode": episode, "seed": seed + episode, "return": total,
+               "robot": env_spec.robot, "trained_on": trained_on, "task": env_spec.task,
+               "action_space": env_spec.action_space, "checkpoint": str(checkpoint),
+               "code_version": version}
         row.update(env.task.episode_summary())
         rows.append(row)
         if frames is not None:

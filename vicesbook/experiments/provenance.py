@@ -13,13 +13,15 @@ _ROOT = Path(vicesbook.__file__).resolve().parent.parent
 
 
 def code_version() -> str:
-    """``git`` commit of the vicesbook checkout (``+dirty`` with uncommitted changes), or the
-    package version when not run from a git checkout."""
+    """``git`` commit of the vicesbook checkout (``+dirty`` with uncommitted changes outside
+    ``data/``), or the package version when not run from a git checkout."""
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=_ROOT,
                                 capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=_ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        # results under data/ change while runs write them: only code makes a version dirty
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":(exclude)data"], cwd=_ROOT, capture_output=True,
+                               text=True, check=True).stdout.strip()
         return commit + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return f"vicesbook-{vicesbook.__version__}"
