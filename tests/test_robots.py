@@ -26,7 +26,7 @@ def test_motors_are_pure_torque_with_documented_limits(robot):
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
-@pytest.mark.parametrize("tool", ["closed_gripper", "wiping_tool"])
+@pytest.mark.parametrize("tool", [None, "closed_gripper", "wiping_tool"])
 def test_tool_frame_at_home_is_the_same_for_every_arm(robot, tool):
     """x forward, z down: tasks defined relative to the tool's home pose transfer across arms."""
     rig = Rig(robot, tool)

@@ -182,3 +182,20 @@ def test_wiping_image_observation_is_48x48_rgb():
     image = ts.observation["image"]
     assert image.shape == (48, 48, 3) and image.dtype == np.uint8
     assert image.std() > 5  # not a blank frame: table, stain and arm are visible
+
+
+@pytest.mark.parametrize("task", list(TASK_OPTIONS))
+def test_observations_read_the_same_on_both_robots_at_home(task):
+    """Task frame: the same situation gives the same numbers on the Panda and the Sawyer."""
+    obs = {}
+    for robot in ROBOTS:
+        options = dict(TASK_OPTIONS[task])
+        env = make(task, robot, "vices", seed=0, **options)
+        obs[robot] = env.reset().observation
+    for key in obs["panda"]:
+        if key in ("stain_xy",):  # the wiping start is randomised around home: same seed, same draw
+            np.testing.assert_allclose(obs["panda"][key], obs["sawyer"][key], atol=1e-3)
+        elif key == "ee_pos" and task == "wiping":
+            np.testing.assert_allclose(obs["panda"][key], obs["sawyer"][key], atol=1e-3)
+        else:
+            np.testing.assert_allclose(obs["panda"][key], obs["sawyer"][key], atol=2e-3, err_msg=key)

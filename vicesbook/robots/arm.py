@@ -48,7 +48,9 @@ class Arm(composer.Entity):
         self._mjcf_root.contact.add("exclude", name="mount_first_link", body1=first.parent,
                                     body2=first)
         hand = self._mjcf_root.find("body", self._spec.hand_body)
-        self._flange = hand.add("site", name="flange", size=[0.005], rgba=[0, 1, 0, 1], group=3)
+        # the flange site shares the tool mount's orientation: x forward, z down at home
+        self._flange = hand.add("site", name="flange", size=[0.005], rgba=[0, 1, 0, 1], group=3,
+                                quat=self._spec.tool_mount_quat)
         self._mount = hand.add("site", name="tool_mount", size=[0.001], group=3,
                                quat=self._spec.tool_mount_quat)
         self._tool: Tool | None = None

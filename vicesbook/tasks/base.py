@@ -15,6 +15,12 @@ Meters every task reports (``task.meters``, reset each episode):
 * ``diverged``: the physics became invalid (MuJoCo flagged bad qpos/qvel/qacc); the episode then
   ends with reward 0 and discount 0 instead of raising.
 * ``success``: the paper's per-task definition, updated every step.
+
+Observations are expressed in the *task frame*: the robot base's axes, with the origin at the
+tool's nominal (home) position. The paper uses the robot frame; shifting its origin to the home
+tool position makes the same situation read the same numbers on every arm (the Panda's and the
+Sawyer's home tool positions differ by 16 cm in y and 7 cm in z), which zero-shot transfer
+between arms needs.
 """
 
 from __future__ import annotations
@@ -232,7 +238,6 @@ class ControlledTask(composer.Task):
         self._collision_meter = ContactForceMeter(physics, self._arm.collision_geoms, env_geoms)
         joints = physics.bind(self._arm.joints)
         self._joint_range = np.array(joints.range)
-        self._base_pos = np.array(BASE_POS)
 
     def action_spec(self, physics):
         space = self.controller.space
@@ -302,8 +307,8 @@ class ControlledTask(composer.Task):
     def _make_observables(self) -> dict:
         site = self._arm.ee_site
 
-        def ee_pos(physics):
-            return physics.bind(site).xpos - self._base_pos
+        def ee_pos(physics):  # task frame: base axes, origin at the tool's home position
+            return physics.bind(site).xpos - self.ee_home
 
         def ee_quat(physics):
             quat = np.empty(4)

@@ -101,8 +101,8 @@ class PathFollowing(ControlledTask):
         return self.n_hit / len(self.via_points)
 
     def _extra_observables(self) -> dict:
-        def via_points(physics):
-            return (self.via_points - self._base_pos).ravel()
+        def via_points(physics):  # task frame (see vicesbook.tasks.base)
+            return (self.via_points - self.ee_home).ravel()
 
         def checked(physics):
             return (np.arange(len(VIA_OFFSETS)) < self.n_hit).astype(float)
