@@ -130,10 +130,10 @@ def test_energy_meter_is_the_integral_of_logged_torques():
     env.add_extra_hook("after_substep",
                        lambda physics, random_state: logged.append(
                            physics.data.actuator_force.copy()))
-    ts = env.reset()
+    env.reset()
     rng = np.random.default_rng(0)
     for _ in range(40):
-        ts = env.step(rng.uniform(-1, 1, 18))
+        env.step(rng.uniform(-1, 1, 18))
     expected = np.abs(np.array(logged)).sum() * PHYSICS_TIMESTEP
     assert len(logged) == 40 * 25
     assert env.task.meters.energy == pytest.approx(expected, rel=1e-9)

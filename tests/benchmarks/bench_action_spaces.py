@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from vicesbook.control import ACTION_SPACES, free_space_controller
-from vicesbook.experiments.provenance import code_version, software
+from vicesbook.experiments.provenance import write_stamped_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -64,19 +64,14 @@ def main() -> None:
                      "env_steps_per_s": 1 / env_s, "raw_mj_step25_per_s": 1 / raw_s,
                      "env_over_raw_cost": env_s / raw_s, "vs_robosuite_70": (1 / env_s) / 70.0})
     table = pd.DataFrame(rows)
-    meta = {"code_version": code_version(), "steps": args.steps, "repeats": args.repeats,
-            "substeps": 25, "timestep_s": 0.002, **software()}
-    for key, value in meta.items():
-        table[key] = value
     print(table[["action_space", "env_steps_per_s", "raw_mj_step25_per_s", "env_over_raw_cost",
                  "vs_robosuite_70"]].to_string(index=False, float_format=lambda x: f"{x:.2f}"))
     vices = table.set_index("action_space").loc["vices"]
     print(f"\nvices: {vices.env_steps_per_s:.0f} env steps/s, {vices.env_over_raw_cost:.2f}x the "
           f"cost of raw physics (target: >= 560 steps/s, within 5x)")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out, index=False)
-    print(f"written: {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
+    out = write_stamped_csv(table, args.out, steps=args.steps, repeats=args.repeats, substeps=25,
+                            timestep_s=0.002)
+    print(f"written: {out}")
 
 
 if __name__ == "__main__":

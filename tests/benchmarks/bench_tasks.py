@@ -23,7 +23,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import pandas as pd
 
-from vicesbook.experiments.provenance import code_version, software
+from vicesbook.experiments.provenance import write_stamped_csv
 from vicesbook.tasks import make
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -72,15 +72,10 @@ def main() -> None:
                              "robosuite_steps_per_s": ref["steps_per_s"],
                              "ratio": ours / ref["steps_per_s"]})
     table = pd.DataFrame(rows)
-    for key, value in {"code_version": code_version(), "steps": args.steps, **software()}.items():
-        table[key] = value
     print(table[["task", "camera", "ours_vices_steps_per_s", "robosuite_impedance",
                  "robosuite_steps_per_s", "ratio"]].to_string(
         index=False, float_format=lambda x: f"{x:.1f}"))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out, index=False)
-    print(f"written: {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
+    print(f"written: {write_stamped_csv(table, args.out, steps=args.steps)}")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from vicesbook.experiments.provenance import code_version, software
+from vicesbook.experiments.provenance import write_stamped_csv
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
 
@@ -55,19 +55,13 @@ def main() -> None:
                      "training_samples_per_s": training, "ratio": training / env_only})
     env.close()
     table = pd.DataFrame(rows)
-    meta = {"task": args.task, "action_space": args.action_space, "num_envs": args.num_envs,
-            "workers": args.workers, "batch": learner.batch, "code_version": code_version(),
-            **software()}
-    for key, value in meta.items():
-        table[key] = value
     print(table[["repeat", "env_only_samples_per_s", "training_samples_per_s", "ratio"]]
           .to_string(index=False, float_format=lambda x: f"{x:.2f}"))
     med = table.median(numeric_only=True)
     print(f"\nmedian: training {med.training_samples_per_s:.0f} samples/s = {med.ratio:.0%} of "
           f"env-only {med.env_only_samples_per_s:.0f} (target >= 80 %)")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out, index=False)
+    write_stamped_csv(table, args.out, task=args.task, action_space=args.action_space,
+                      num_envs=args.num_envs, workers=args.workers, batch=learner.batch)
 
 
 if __name__ == "__main__":

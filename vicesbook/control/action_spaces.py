@@ -341,7 +341,6 @@ class JointPosition(ActionSpace):
     def set_goal(self, q_goal: np.ndarray, kp: np.ndarray, zeta: np.ndarray) -> None:
         """Interpolate from the previous goal and gains to these (absolute joint positions)."""
         q0, kp0, zeta0 = self._prev
-        n = self.n_substeps
         self._q = self._schedule(q0, q_goal)
         self._kp = self._schedule(kp0, kp)
         self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)

@@ -36,3 +36,15 @@ def software() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[pkg] = "absent"
     return out
+
+
+def write_stamped_csv(table, path, **config) -> Path:
+    """Write a results table with its provenance: ``config`` values, the code version and the
+    software versions as columns. Returns the path."""
+    table = table.copy()
+    for key, value in {**config, "code_version": code_version(), **software()}.items():
+        table[key] = value
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(path, index=False)
+    return path

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 
 import mujoco
 import numpy as np
-from dm_control import composer, mjcf
+from dm_control import composer
 from dm_control.composer.observation import observable
 from dm_control.rl import control
 from dm_env import specs
