@@ -254,14 +254,16 @@ class ControlledTask(composer.Task):
         self.last_reward_terms = {}
 
     def before_step(self, physics, action, random_state) -> None:
-        self._action = self.controller.space.validate(action)
+        self._action = action = self.controller.space.validate(action)
+        space = self.controller.space
+        self._plan = lambda state: space.plan(action, state)  # once per step, not per substep
         self.step_force_max = 0.0
         self._warnings_before = self.controller.divergence_warnings()
 
     def control_substep(self, physics, k: int) -> None:
         """One physics step of the controller (called by :class:`ControlledEnvironment`)."""
         ctrl = self.controller
-        ctrl.substep(k, lambda state: ctrl.space.plan(self._action, state))
+        ctrl.substep(k, self._plan)
         # MuJoCo resets an invalid state by itself, so checking once per control step suffices
         if k == ctrl.n_substeps - 1 and (ctrl.divergence_warnings() > self._warnings_before
                                          or not ctrl.state_is_finite()):

@@ -34,6 +34,7 @@ from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
 
 from vicesbook.control.interpolation import rotate_quat
+from vicesbook.control.operational import orientation_error
 from vicesbook.tasks.base import PAYLOAD, ControlledTask
 
 THETA_GOAL = np.deg2rad(60.0)  # rad, paper
@@ -177,7 +178,6 @@ def scripted_policy(env, lead: float = np.deg2rad(10.0)):
     # orientation: the home tool frame turned by the door angle about z
     home_quat = np.array([0.0, 1.0, 0.0, 0.0])  # x forward, z down (see ArmSpec.tool_mount_quat)
     goal_quat = rotate_quat(np.array([0.0, 0.0, theta]), home_quat)
-    from vicesbook.control.operational import orientation_error
     ori_limit = space.field("delta_ori").high
     delta_ori = np.clip(orientation_error(goal_quat, state.ee_quat_world), -ori_limit, ori_limit)
     values = {"delta_pos": delta_pos, "delta_ori": delta_ori}
