@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vicesbook.control import ACTION_SPACES, free_space_controller
+from vicesbook.control import ACTION_SPACES, PROFILES, free_space_controller
 from vicesbook.control.action_spaces import Field
 from vicesbook.control.interpolation import linear_schedule, slerp_schedule, rotate_quat
 from vicesbook.control.operational import orientation_error
@@ -19,22 +19,24 @@ def test_registry_has_the_papers_eight_spaces():
     assert tuple(ACTION_SPACES) == tuple(EXPECTED_DIMS)
 
 
+@pytest.mark.parametrize("profile", PROFILES)
 @pytest.mark.parametrize("name", list(EXPECTED_DIMS))
-def test_layout_dimensions(name):
-    c = free_space_controller("panda", name)
+def test_layout_dimensions(name, profile):
+    c = free_space_controller("panda", name, profile=profile)
     assert c.space.dim == EXPECTED_DIMS[name]
     layout = c.space.layout
     assert sum(s.stop - s.start for s in layout.values()) == c.space.dim
     if name == "vices":
         assert list(layout) == ["delta_pos", "delta_ori", "stiffness", "damping_ratio"]
-        assert c.space.field("stiffness").scale == "log"
+        assert c.space.field("stiffness").scale == {"paper": "linear", "vicesbook": "log"}[profile]
 
 
+@pytest.mark.parametrize("profile", PROFILES)
 @pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("name", list(EXPECTED_DIMS))
-def test_zero_action_holds_the_arm(robot, name):
-    """Gravity compensation: zero action for 2 s moves the end effector < 1 mm."""
-    c = free_space_controller(robot, name)
+def test_zero_action_holds_the_arm(robot, name, profile):
+    """Gravity compensation: zero action for 2 s moves the end effector < 1 mm (both profiles)."""
+    c = free_space_controller(robot, name, profile=profile)
     p0 = c.read_state().ee_pos_world.copy()
     for _ in range(40):
         assert c.step(c.space.zero_action())
@@ -78,12 +80,22 @@ def test_interpolation_reaches_target_linearly():
     np.testing.assert_allclose(angles, 0.5 * np.arange(1, 26) / 25, atol=1e-12)
 
 
-def test_vices_gains_are_interpolated_within_a_step():
-    c = free_space_controller("panda", "vices")
+@pytest.mark.parametrize("profile, zero_kp", [("paper", 155.0), ("vicesbook", np.sqrt(3000.0))])
+def test_vices_gains_are_interpolated_within_a_step(profile, zero_kp):
+    """The zero action's stiffness is the profile's: linear midpoint 155 (paper, the lineage's)
+    or geometric mean sqrt(10 * 300) = 54.8 (vicesbook); the next action's is reached linearly."""
+    c = free_space_controller("panda", "vices", profile=profile)
+    np.testing.assert_allclose(c.space.decode(c.space.zero_action())["stiffness"], zero_kp)
     c.step(c.space.encode(stiffness=300.0, damping_ratio=1.0))
     kp = c.space._kp[:, 0]
-    assert kp[0] < kp[12] < kp[-1]  # from sqrt(10 * 300) towards 300 over the substeps
-    np.testing.assert_allclose([kp[0], kp[-1]], [np.sqrt(3000) + (300 - np.sqrt(3000)) / 25, 300])
+    assert kp[0] < kp[12] < kp[-1]  # from the zero action's kp towards 300 over the substeps
+    np.testing.assert_allclose([kp[0], kp[-1]], [zero_kp + (300 - zero_kp) / 25, 300])
+
+
+@pytest.mark.parametrize("profile, zero_kp", [("paper", 55.0), ("vicesbook", np.sqrt(1000.0))])
+def test_joint_impedance_zero_stiffness_follows_the_profile_scale(profile, zero_kp):
+    c = free_space_controller("panda", "joint_impedance", profile=profile)
+    assert c.space.decode(c.space.zero_action())["stiffness"][0] == pytest.approx(zero_kp)
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -106,18 +118,30 @@ def test_joint_position_step_settles(robot):
     assert np.all((s.q - goal) * np.sign(step) < 0.05 * np.abs(step))  # no overshoot beyond 5 %
 
 
+@pytest.mark.parametrize("profile, steps", [("vicesbook", 10), ("paper", 60)])
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_joint_velocity_tracks_constant_command(robot):
-    """Steady state of kv (qd* - qd) = b qd + f sign(qd): qd = (kv qd* - f) / (kv + b)."""
-    c = free_space_controller(robot, "joint_velocity")
-    cmd = np.array([0.5, 0.0, 0.0, -0.3, 0.0, 0.4, 0.5])  # rad/s
+def test_joint_velocity_tracks_constant_command(robot, profile, steps):
+    """Steady state of kv (qd* - qd) = b qd + f sign(qd): qd = (kv qd* - f) / (kv + b), and
+    qd = 0 where kv |qd*| cannot overcome the dry friction f. Gains: M_ii(home) / 0.05 s
+    (vicesbook; 10 steps = 10 time constants) or the lineage's (8 7 6 4 2 .5 .1) N m s/rad
+    (paper; slower: 3 s for M_77 / kv_7 ~ 1 s)."""
+    c = free_space_controller(robot, "joint_velocity", profile=profile)
+    if profile == "paper":
+        np.testing.assert_allclose(c.space.kv, [8, 7, 6, 4, 2, 0.5, 0.1])
+    # rad/s; the paper's slower loop runs 3 s, so its command keeps every joint inside its range
+    cmd = np.array([0.5, 0.0, 0.0, -0.3, 0.0, 0.4, 0.5] if profile == "vicesbook" else
+                   [0.5, 0.0, 0.0, 0.2, 0.0, -0.3, 0.5])
     a = c.space.encode(velocity=cmd)
-    for _ in range(10):  # 0.5 s = 10 time constants
+    for _ in range(steps):
         assert c.step(a)
     spec = arm_spec(robot)
     kv, b, f = c.space.kv, np.array(spec.damping), np.array(spec.frictionloss)
-    expected = np.where(cmd != 0, (kv * cmd - f * np.sign(cmd)) / (kv + b), 0.0)
-    np.testing.assert_allclose(c.last_state.qdot, expected, atol=2e-3)
+    moving = kv * np.abs(cmd) > f
+    expected = np.where(moving, (kv * cmd - f * np.sign(cmd)) / (kv + b), 0.0)
+    # the lineage's weak wrist gains (0.5 N m s/rad) reject the ~1 mN m of inertial coupling
+    # from the moving joint 1 less well: 2 mrad/s of it shows on joint 6
+    np.testing.assert_allclose(c.last_state.qdot, expected, atol=2e-3 if profile == "vicesbook"
+                               else 4e-3)
 
 
 def test_joint_torque_action_accelerates_as_M_inverse_dictates():

@@ -18,14 +18,21 @@ name        kp (position, orientation) why
 =========== ========================= ==========================================================
 ee_low      10 1/s^2                  the bottom of VICES's stiffness range
 ee_medium   150 1/s^2                 VICES's initial stiffness in the paper's lineage config
+                                      (and, with the ``paper`` profile's linear stiffness scale,
+                                      about VICES's zero action: 155)
 ee_high     300 1/s^2                 the top of VICES's stiffness range
 =========== ========================= ==========================================================
 
 Because the law is scaled by Lambda, kp is an acceleration per metre (per radian): the
-closed loop is ``xddot = kp e - kd xdot`` on every axis, on every robot. The presets sit inside
-VICES's range, so a VICES policy can reproduce each of them exactly and the comparison isolates
-"fixed" against "variable". The force for a 5 cm error is ``Lambda kp 0.05 m``: a few newtons at
-ee_low, tens at ee_medium (see notebook 01 for Lambda's values on each robot).
+closed loop is ``xddot = kp e - kd xdot`` on every axis, on every robot (exactly with the full
+Lambda, approximately with the paper's decoupled one). The presets sit inside VICES's range, so
+a VICES policy can reproduce each of them exactly and the comparison isolates "fixed" against
+"variable". The force for a 5 cm error is ``Lambda kp 0.05 m``: a few newtons at ee_low, tens at
+ee_medium (see notebook 01 for Lambda's values on each robot).
+
+How the laws are completed (Lambda form, Jdot qdot, stiffness scale of the variable spaces,
+joint-velocity gains, torque limits) is a :class:`~vicesbook.control.profile.ControllerProfile`:
+``paper`` (default) or ``vicesbook``; every space takes ``profile=``.
 """
 
 from __future__ import annotations
@@ -38,6 +45,8 @@ import numpy as np
 
 from vicesbook.control import joint, operational
 from vicesbook.control.interpolation import linear_schedule, rotate_quat, slerp_schedule
+from vicesbook.control.profile import (LINEAGE_JOINT_VELOCITY_KV, ControllerProfile,
+                                       resolve_profile)
 from vicesbook.control.state import RobotState
 
 N_SUBSTEPS = 25  # physics steps of 2 ms per 50 ms (20 Hz) policy step, paper section V
@@ -111,9 +120,11 @@ class ActionSpace:
     fields: tuple[Field, ...]
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS,
-                 interpolate: bool = True) -> None:
+                 interpolate: bool = True,
+                 profile: str | ControllerProfile | None = None) -> None:
         if n_substeps < 1:
             raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
+        self.profile = resolve_profile(profile)
         self.n_substeps = n_substeps
         self.n_joints = home.q.size
         self.home = home
@@ -216,8 +227,8 @@ class JointTorque(ActionSpace):
     name = "joint_torque"
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 **options) -> None:
-        super().__init__(home, n_substeps, interpolate)
+                 profile: str | ControllerProfile | None = None, **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile)
         self.config = _check_config(JointTorqueConfig, options)
         limit = np.asarray(self.config.fraction) * home.torque_limit
         self.fields = (Field("torque", -limit, limit, "N m", doc="torque added to gravity/Coriolis"),)
@@ -244,9 +255,11 @@ class JointVelocityConfig:
 
     Attributes:
         max_velocity: |qdot_des| range, rad/s (1.0: within both arms' rated joint speeds).
-        time_constant: velocity-loop time constant T, s. The gains are
-            ``kv_i = M_ii(q_home) / T`` (N m s/rad), so each joint reaches 63 % of a velocity step
-            in about T at the home pose, whatever the arm's link inertias are.
+        time_constant: velocity-loop time constant T, s, for the ``inertia`` gains of the
+            ``vicesbook`` profile: ``kv_i = M_ii(q_home) / T`` (N m s/rad), so each joint reaches
+            63 % of a velocity step in about T at the home pose, whatever the arm's link
+            inertias are. The ``paper`` profile uses the lineage's fixed kv
+            (8, 7, 6, 4, 2, 0.5, 0.1) N m s/rad instead.
     """
 
     max_velocity: float = 1.0
@@ -259,12 +272,18 @@ class JointVelocity(ActionSpace):
     name = "joint_velocity"
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 **options) -> None:
-        super().__init__(home, n_substeps, interpolate)
+                 profile: str | ControllerProfile | None = None, **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile)
         self.config = _check_config(JointVelocityConfig, options)
         v = self.config.max_velocity * np.ones(self.n_joints)
         self.fields = (Field("velocity", -v, v, "rad/s", doc="desired joint velocity"),)
-        self.kv = np.diag(home.mass_matrix) / self.config.time_constant  # N m s/rad
+        if self.profile.joint_velocity_gains == "lineage":
+            if self.n_joints != len(LINEAGE_JOINT_VELOCITY_KV):
+                raise ValueError(f"the lineage joint-velocity gains are for 7 joints, not "
+                                 f"{self.n_joints}; use joint_velocity_gains='inertia'")
+            self.kv = np.array(LINEAGE_JOINT_VELOCITY_KV)  # N m s/rad
+        else:
+            self.kv = np.diag(home.mass_matrix) / self.config.time_constant  # N m s/rad
 
     def reset(self, state: RobotState) -> None:
         self._prev = np.zeros(self.n_joints)
@@ -310,14 +329,15 @@ class JointPosition(ActionSpace):
     variable = False
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 **options) -> None:
-        super().__init__(home, n_substeps, interpolate)
+                 profile: str | ControllerProfile | None = None, **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile)
         self.config = c = _check_config(JointImpedanceConfig, options)
         d = c.max_delta * np.ones(self.n_joints)
         fields = [Field("delta_q", -d, d, "rad", doc="q_des - q")]
         if self.variable:
             fields += [
-                Field("stiffness", c.kp_min, c.kp_max, "1/s^2", "log", "kp per joint"),
+                Field("stiffness", c.kp_min, c.kp_max, "1/s^2", self.profile.stiffness_scale,
+                      "kp per joint"),
                 Field("damping_ratio", np.zeros(self.n_joints),
                       c.damping_ratio_max * np.ones(self.n_joints), "1", doc="kd = 2 zeta sqrt(kp)"),
             ]
@@ -353,7 +373,9 @@ class JointPosition(ActionSpace):
 class JointImpedance(JointPosition):
     """``joint_impedance``: the joint-position law with kp and damping ratio from the policy.
 
-    Fields ``delta_q`` [n] rad, ``stiffness`` [n] 1/s^2 (log scale), ``damping_ratio`` [n].
+    Fields ``delta_q`` [n] rad, ``stiffness`` [n] 1/s^2 (the profile's scale: linear for
+    ``paper``, a = 0 giving (kp_min + kp_max) / 2 = 55 1/s^2 on joint 1; log for ``vicesbook``,
+    giving sqrt(kp_min kp_max) = 31.6), ``damping_ratio`` [n].
     """
 
     name = "joint_impedance"
@@ -399,16 +421,16 @@ class EEImpedance(ActionSpace):
     variable: ClassVar[bool] = False
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 **options) -> None:
-        super().__init__(home, n_substeps, interpolate)
+                 profile: str | ControllerProfile | None = None, **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile)
         self.config = c = _check_config(EEImpedanceConfig, options)
         dp, dr = c.max_delta_pos * np.ones(3), c.max_delta_ori * np.ones(3)
         fields = [Field("delta_pos", -dp, dp, "m", doc="p_goal - p, world frame"),
                   Field("delta_ori", -dr, dr, "rad", doc="R_goal (-) R, world-frame rotation vector")]
         if self.variable:
             fields += [
-                Field("stiffness", c.kp_min * np.ones(6), c.kp_max * np.ones(6), "1/s^2", "log",
-                      "kp per axis: x y z rx ry rz"),
+                Field("stiffness", c.kp_min * np.ones(6), c.kp_max * np.ones(6), "1/s^2",
+                      self.profile.stiffness_scale, "kp per axis: x y z rx ry rz"),
                 Field("damping_ratio", np.zeros(6), c.damping_ratio_max * np.ones(6), "1",
                       doc="kd = 2 zeta sqrt(kp) per axis"),
             ]
@@ -449,7 +471,8 @@ class EEImpedance(ActionSpace):
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
         return operational.ee_impedance(state, self._pos[k], self._quat[k], self._kp[k],
-                                        self._kd[k], self.posture)
+                                        self._kd[k], self.posture, self.profile.lambda_form,
+                                        self.profile.jdot)
 
 
 class EELow(EEImpedance):
@@ -470,9 +493,10 @@ class EEHigh(EEImpedance):
 class Vices(EEImpedance):
     """``vices``: end-effector impedance with per-axis stiffness and damping from the policy.
 
-    Fields ``delta_pos`` [3] m, ``delta_ori`` [3] rad, ``stiffness`` [6] 1/s^2 (log scale over
-    [10, 300]; a = 0 gives sqrt(10 * 300) = 54.8), ``damping_ratio`` [6] (linear over [0, 2];
-    a = 0 gives 1, critical damping).
+    Fields ``delta_pos`` [3] m, ``delta_ori`` [3] rad, ``stiffness`` [6] 1/s^2 over [10, 300] in
+    the profile's scale (``paper``: linear, a = 0 gives 155, the lineage's; ``vicesbook``: log,
+    a = 0 gives sqrt(10 * 300) = 54.8), ``damping_ratio`` [6] (linear over [0, 2]; a = 0 gives 1,
+    critical damping).
     """
 
     name = "vices"
@@ -496,7 +520,9 @@ def make_action_space(name: str, home: RobotState, n_substeps: int = N_SUBSTEPS,
     """Build an action space by name for an arm whose home-pose state is ``home``.
 
     ``options``: the fields of the space's config dataclass, plus ``interpolate`` (default True:
-    linear interpolation of targets and gains over the substeps; False: zero-order hold).
+    linear interpolation of targets and gains over the substeps; False: zero-order hold) and
+    ``profile`` (a :class:`~vicesbook.control.profile.ControllerProfile` or its name; default
+    ``paper``).
     """
     try:
         cls = ACTION_SPACES[name]

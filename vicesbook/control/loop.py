@@ -14,6 +14,7 @@ import numpy as np
 from dm_control import mjcf
 
 from vicesbook.control.action_spaces import N_SUBSTEPS, ActionSpace, make_action_space
+from vicesbook.control.profile import ControllerProfile, resolve_profile
 from vicesbook.control.state import RobotState, StateReader
 from vicesbook.robots.arm import Arm, free_space_model
 
@@ -29,6 +30,9 @@ class ArmController:
         arm: the :class:`~vicesbook.robots.Arm` entity.
         action_space: an action-space name or instance.
         n_substeps: physics substeps per policy action (25: 2 ms physics, 50 ms actions).
+        profile: the controller profile (``paper``, the default, ``vicesbook`` or a
+            :class:`~vicesbook.control.profile.ControllerProfile`): Lambda form, Jdot, stiffness
+            scale, joint-velocity gains and the torque limits the laws saturate at.
         **options: action-space options (see the config dataclasses in ``action_spaces``).
 
     ``step(action)`` returns False when the physics diverged during the step (MuJoCo's bad-qacc
@@ -36,10 +40,14 @@ class ArmController:
     """
 
     def __init__(self, physics, arm: Arm, action_space: str | ActionSpace,
-                 n_substeps: int = N_SUBSTEPS, **options) -> None:
+                 n_substeps: int = N_SUBSTEPS,
+                 profile: str | ControllerProfile | None = None, **options) -> None:
         self.physics = physics
         self.arm = arm
-        self.reader = StateReader.for_arm(physics, arm)
+        self.profile = resolve_profile(profile)
+        limits = (np.array(arm.spec.datasheet_torque_limits, dtype=float)
+                  if self.profile.torque_limits == "datasheet" else arm.torque_limits)
+        self.reader = StateReader.for_arm(physics, arm, limits, with_jdot=self.profile.jdot)
         self._model, self._data = physics.model.ptr, physics.data.ptr
         acts = physics.bind(arm.actuators)
         self._ctrl = slice(int(acts.element_id[0]), int(acts.element_id[-1]) + 1)
@@ -49,9 +57,14 @@ class ArmController:
         if isinstance(action_space, ActionSpace):
             if options:
                 raise ValueError("options apply only when the action space is given by name")
+            if action_space.profile != self.profile:
+                raise ValueError(f"the action space was built with profile "
+                                 f"{action_space.profile.name!r}, the controller with "
+                                 f"{self.profile.name!r}")
             self.space = action_space
         else:
-            self.space = make_action_space(action_space, self.home_state(), n_substeps, **options)
+            self.space = make_action_space(action_space, self.home_state(), n_substeps,
+                                           profile=self.profile, **options)
         self.last_state: RobotState | None = None
         self.last_torque = np.zeros(len(arm.actuators))
 
@@ -117,11 +130,14 @@ class ArmController:
         return bool(np.isfinite(self._data.qpos).all() and np.isfinite(self._data.qvel).all())
 
 def free_space_controller(robot: str = "panda", action_space: str = "vices",
-                          tool: str | None = None, **options) -> ArmController:
-    """An :class:`ArmController` for an arm alone in free space, at rest at its home pose."""
+                          tool: str | None = None,
+                          profile: str | ControllerProfile | None = None,
+                          **options) -> ArmController:
+    """An :class:`ArmController` for an arm alone in free space, at rest at its home pose
+    (``profile``: ``paper``, the default, or ``vicesbook``; see :mod:`vicesbook.control.profile`)."""
     arm, root = free_space_model(robot, tool)
     physics = mjcf.Physics.from_mjcf_model(root)
     arm.set_home(physics)
-    controller = ArmController(physics, arm, action_space, **options)
+    controller = ArmController(physics, arm, action_space, profile=profile, **options)
     controller.reset()
     return controller

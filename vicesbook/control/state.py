@@ -31,6 +31,9 @@ class RobotState:
         ee_twist_world: end-effector twist [v; w] = J qdot, (6,).
         lambda_inv: J M^-1 J^T, the inverse operational-space inertia, (6, 6).
         torque_limit: symmetric actuator limits, N m, (n,) (constant; shared, not copied).
+        jdot_qdot: ``Jdot qdot``, the end-effector acceleration at zero joint acceleration,
+            [m/s^2; rad/s^2], (6,); only when the reader was built with ``with_jdot=True``
+            (``mj_jacDot``), else None.
     """
 
     q: np.ndarray
@@ -43,6 +46,7 @@ class RobotState:
     ee_twist_world: np.ndarray
     lambda_inv: np.ndarray
     torque_limit: np.ndarray
+    jdot_qdot: np.ndarray | None = None
 
     def operational_inertia(self) -> np.ndarray:
         """Lambda = (J M^-1 J^T)^-1, the end-effector inertia, (6, 6). Not for the 500 Hz loop."""
@@ -60,13 +64,14 @@ class StateReader:
         n: number of arm joints.
         site_id: the end-effector site.
         torque_limit: (n,) actuator limits, N m.
+        with_jdot: also compute ``Jdot qdot`` (one ``mj_jacDot`` call per read).
 
     Other bodies in the model (a door leaf, free objects) are not kinematically connected to the
     arm, so M is block diagonal and the arm's block and Jacobian columns are exact.
     """
 
     def __init__(self, model: mujoco.MjModel, dof_start: int, qpos_start: int, n: int,
-                 site_id: int, torque_limit: np.ndarray) -> None:
+                 site_id: int, torque_limit: np.ndarray, with_jdot: bool = False) -> None:
         self._model = model
         self._dofs = slice(dof_start, dof_start + n)
         self._qpos = slice(qpos_start, qpos_start + n)
@@ -79,10 +84,15 @@ class StateReader:
         self._mass = np.zeros((nv, nv))
         self._torque_limit = np.asarray(torque_limit, dtype=float)
         self._torque_limit.setflags(write=False)
+        self._with_jdot = with_jdot
+        self._jdot = np.zeros((6, nv))
+        self._site_body = int(model.site_bodyid[site_id])
 
     @classmethod
-    def for_arm(cls, physics, arm) -> "StateReader":
-        """Build a reader from a dm_control ``Physics`` and a :class:`vicesbook.robots.Arm`."""
+    def for_arm(cls, physics, arm, torque_limit: np.ndarray | None = None,
+                with_jdot: bool = False) -> "StateReader":
+        """Build a reader from a dm_control ``Physics`` and a :class:`vicesbook.robots.Arm`
+        (``torque_limit``: default the arm's motor limits)."""
         joints = physics.bind(arm.joints)
         dofs = np.asarray(joints.dofadr)
         qpos = np.asarray(joints.qposadr)
@@ -90,7 +100,8 @@ class StateReader:
         if not (np.all(np.diff(dofs) == 1) and np.all(np.diff(qpos) == 1)):
             raise ValueError("the arm's degrees of freedom must be contiguous")
         site_id = physics.model.name2id(arm.ee_site.full_identifier, "site")
-        return cls(physics.model.ptr, int(dofs[0]), int(qpos[0]), n, site_id, arm.torque_limits)
+        limit = arm.torque_limits if torque_limit is None else torque_limit
+        return cls(physics.model.ptr, int(dofs[0]), int(qpos[0]), n, site_id, limit, with_jdot)
 
     @property
     def dofs(self) -> slice:
@@ -111,6 +122,11 @@ class StateReader:
         mujoco.mj_fullM(m, data, self._mass)
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, data.site_xmat[self._site])
+        jdot_qdot = None
+        if self._with_jdot:
+            mujoco.mj_jacDot(m, data, self._jdot[:3], self._jdot[3:], data.site_xpos[self._site],
+                             self._site_body)
+            jdot_qdot = self._jdot @ data.qvel
         return RobotState(
             q=data.qpos[self._qpos].copy(),
             qdot=data.qvel[s].copy(),
@@ -122,4 +138,5 @@ class StateReader:
             ee_twist_world=self._jac @ data.qvel,
             lambda_inv=self._jac @ self._minv_jt.T,
             torque_limit=self._torque_limit,
+            jdot_qdot=jdot_qdot,
         )

@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 
 from vicesbook.control import free_space_controller
-from vicesbook.control.operational import jacobian_transpose_impedance
+from vicesbook.control.operational import jacobian_transpose_impedance, orientation_error
+from vicesbook.control.profile import LAMBDA_FORMS, PAPER
 from vicesbook.robots.arm import PHYSICS_TIMESTEP
 
 SETTLE_TOLERANCE = 0.02  # settling: within 2 % of the step size for good
@@ -16,21 +17,26 @@ SETTLE_TOLERANCE = 0.02  # settling: within 2 % of the step size for good
 
 def step_response(robot: str = "panda", distance: float = 0.1, axis: int | np.ndarray = 0,
                   kp: float = 150.0, zeta: float = 1.0, duration: float = 2.0,
-                  law: str = "operational") -> pd.DataFrame:
+                  law: str = "operational", lambda_form: str = "full",
+                  jdot: bool = False) -> pd.DataFrame:
     """A ``distance`` (m) end-effector step along ``axis`` (index or unit vector), held for
     ``duration`` s, with stiffness ``kp`` (1/s^2) and damping ratio ``zeta`` on every axis.
 
     ``law``: ``operational`` (the Lambda-scaled law of ``ee_medium`` / ``vices``) or
     ``jacobian_transpose`` (no Lambda: one constant mass per translation / rotation, the mean of
-    Lambda's diagonal at the start).
+    Lambda's diagonal at the start). ``lambda_form`` (``full``, ``decoupled``, ``blocks``) and
+    ``jdot`` complete the operational law (see :mod:`vicesbook.control.profile`); the other
+    profile choices do not act on this experiment.
     Returns one row per physics step: time, position relative to the start, distance along the
-    step direction and off the straight line, all in m.
+    step direction and off the straight line, all in m, and the tool's rotation away from its
+    start orientation, degrees.
     """
     if law not in ("operational", "jacobian_transpose"):
         raise ValueError(f"unknown law {law!r}; choose one of operational, jacobian_transpose")
     direction = np.eye(3)[axis] if np.ndim(axis) == 0 else np.asarray(axis, float)
     direction = direction / np.linalg.norm(direction)
-    c = free_space_controller(robot, "ee_medium")
+    profile = PAPER.replace(lambda_form=lambda_form, jdot=jdot)
+    c = free_space_controller(robot, "ee_medium", profile=profile)
     s0 = c.read_state()
     p0, q0 = s0.ee_pos_world.copy(), s0.ee_quat_world.copy()
     goal = p0 + distance * direction
@@ -55,7 +61,9 @@ def step_response(robot: str = "panda", distance: float = 0.1, axis: int | np.nd
         along = float(rel @ direction)
         rows.append({"t": k * PHYSICS_TIMESTEP, "x": rel[0], "y": rel[1], "z": rel[2],
                      "along": along, "off_line": float(np.linalg.norm(rel - along * direction)),
-                     "error": float(np.linalg.norm(state.ee_pos_world - goal))})
+                     "error": float(np.linalg.norm(state.ee_pos_world - goal)),
+                     "rotation_deg": float(np.rad2deg(np.linalg.norm(
+                         orientation_error(state.ee_quat_world, q0))))})
     return pd.DataFrame(rows)
 
 
@@ -66,7 +74,30 @@ def step_metrics(response: pd.DataFrame, distance: float = 0.1) -> dict:
         response) else (0.0 if not len(outside) else np.nan)
     return {"overshoot_pct": max(0.0, 100 * (response["along"].max() - distance) / distance),
             "settling_time_s": float(settle), "final_error_m": float(response["error"].iloc[-1]),
-            "max_off_line_m": float(response["off_line"].max())}
+            "max_off_line_m": float(response["off_line"].max()),
+            "max_rotation_deg": float(response["rotation_deg"].max())}
+
+
+def lambda_form_comparison(robots=("panda", "sawyer"), forms=LAMBDA_FORMS, distance: float = 0.1,
+                           kp: float = 150.0, duration: float = 2.0) -> pd.DataFrame:
+    """The three Lambda forms on the same end-effector steps (x, y, z, and the diagonal), on
+    each robot: one row per robot x form x direction with the step metrics (deviation off the
+    straight line in mm, peak tool rotation in degrees, overshoot in % of the step)."""
+    directions = {"x": np.eye(3)[0], "y": np.eye(3)[1], "z": np.eye(3)[2],
+                  "diagonal": np.ones(3) / np.sqrt(3.0)}
+    rows = []
+    for robot in robots:
+        for form in forms:
+            for name, direction in directions.items():
+                response = step_response(robot, distance, direction, kp, 1.0, duration,
+                                         lambda_form=form)
+                m = step_metrics(response, distance)
+                rows.append({"robot": robot, "lambda_form": form, "direction": name,
+                             "off_line_mm": 1e3 * m["max_off_line_m"],
+                             "rotation_deg": m["max_rotation_deg"],
+                             "overshoot_pct": m["overshoot_pct"],
+                             "final_error_mm": 1e3 * m["final_error_m"]})
+    return pd.DataFrame(rows)
 
 
 def gain_grid(robot: str, kps, zetas, distance: float = 0.1, duration: float = 2.0) -> pd.DataFrame:

@@ -34,6 +34,9 @@ class ArmSpec:
         damping: joint viscous damping, N m s / rad.
         frictionloss: joint dry friction, N m.
         armature: reflected rotor inertia added to each joint, kg m^2.
+        datasheet_torque_limits: the manufacturer's rated joint torques, N m (the ``datasheet``
+            option of a controller profile's ``torque_limits``; the motors' ctrlrange is the
+            ``model`` option).
         tool_mount_quat: orientation (w x y z) of the tool mount in the flange frame, chosen so
             that at ``home_qpos`` every tool's frame is the same in the world: x forward (+x),
             z down. Tasks defined relative to the tool's home pose are then the same for every
@@ -48,6 +51,7 @@ class ArmSpec:
     damping: tuple[float, ...]
     frictionloss: tuple[float, ...]
     armature: tuple[float, ...]
+    datasheet_torque_limits: tuple[float, ...]
     tool_mount_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     @property
@@ -67,6 +71,8 @@ PANDA = ArmSpec(
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite Panda.__init__
     frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
     armature=ARMATURE,
+    # N m, Franka Emika Panda datasheet: 87 on joints 1-4, 12 on joints 5-7 (robosuite: 80 x 5, 12 x 2)
+    datasheet_torque_limits=(87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0),
     tool_mount_quat=(0.997977, 0.000016, -0.063582, 0.000246),
 )
 
@@ -79,6 +85,9 @@ SAWYER = ArmSpec(
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.2, 0.1),  # N m s/rad, robosuite MJCF (j5, j6) and default 0.1
     frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default
     armature=ARMATURE,
+    # N m, Rethink Robotics Sawyer hardware specification (peak): 80 J0-J1, 40 J2-J3, 9 J4-J6,
+    # the same as robosuite's motors
+    datasheet_torque_limits=(80.0, 80.0, 40.0, 40.0, 9.0, 9.0, 9.0),
     tool_mount_quat=(0.996230, 0.000035, -0.000393, 0.086756),
 )
 
