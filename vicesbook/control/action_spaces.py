@@ -43,7 +43,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from vicesbook.control import joint, operational
+from vicesbook.control import compiled, joint, operational
 from vicesbook.control.interpolation import linear_schedule, rotate_quat, slerp_schedule
 from vicesbook.control.profile import (LINEAGE_JOINT_VELOCITY_KV, ControllerProfile,
                                        resolve_profile)
@@ -121,10 +121,12 @@ class ActionSpace:
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS,
                  interpolate: bool = True,
-                 profile: str | ControllerProfile | None = None) -> None:
+                 profile: str | ControllerProfile | None = None,
+                 backend: str | None = None) -> None:
         if n_substeps < 1:
             raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
         self.profile = resolve_profile(profile)
+        self.backend = compiled.check_backend(backend or compiled.default_backend())
         self.n_substeps = n_substeps
         self.n_joints = home.q.size
         self.home = home
@@ -227,8 +229,9 @@ class JointTorque(ActionSpace):
     name = "joint_torque"
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 profile: str | ControllerProfile | None = None, **options) -> None:
-        super().__init__(home, n_substeps, interpolate, profile)
+                 profile: str | ControllerProfile | None = None, backend: str | None = None,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile, backend)
         self.config = _check_config(JointTorqueConfig, options)
         limit = np.asarray(self.config.fraction) * home.torque_limit
         self.fields = (Field("torque", -limit, limit, "N m", doc="torque added to gravity/Coriolis"),)
@@ -272,8 +275,9 @@ class JointVelocity(ActionSpace):
     name = "joint_velocity"
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 profile: str | ControllerProfile | None = None, **options) -> None:
-        super().__init__(home, n_substeps, interpolate, profile)
+                 profile: str | ControllerProfile | None = None, backend: str | None = None,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile, backend)
         self.config = _check_config(JointVelocityConfig, options)
         v = self.config.max_velocity * np.ones(self.n_joints)
         self.fields = (Field("velocity", -v, v, "rad/s", doc="desired joint velocity"),)
@@ -329,8 +333,9 @@ class JointPosition(ActionSpace):
     variable = False
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 profile: str | ControllerProfile | None = None, **options) -> None:
-        super().__init__(home, n_substeps, interpolate, profile)
+                 profile: str | ControllerProfile | None = None, backend: str | None = None,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile, backend)
         self.config = c = _check_config(JointImpedanceConfig, options)
         d = c.max_delta * np.ones(self.n_joints)
         fields = [Field("delta_q", -d, d, "rad", doc="q_des - q")]
@@ -421,8 +426,9 @@ class EEImpedance(ActionSpace):
     variable: ClassVar[bool] = False
 
     def __init__(self, home: RobotState, n_substeps: int = N_SUBSTEPS, interpolate: bool = True,
-                 profile: str | ControllerProfile | None = None, **options) -> None:
-        super().__init__(home, n_substeps, interpolate, profile)
+                 profile: str | ControllerProfile | None = None, backend: str | None = None,
+                 **options) -> None:
+        super().__init__(home, n_substeps, interpolate, profile, backend)
         self.config = c = _check_config(EEImpedanceConfig, options)
         dp, dr = c.max_delta_pos * np.ones(3), c.max_delta_ori * np.ones(3)
         fields = [Field("delta_pos", -dp, dp, "m", doc="p_goal - p, world frame"),
@@ -438,6 +444,14 @@ class EEImpedance(ActionSpace):
         kp = self.preset_kp if c.kp is None else c.kp
         self._kp_fixed = kp * np.ones(6)
         self.posture = operational.Posture(home.q.copy(), c.posture_kp) if c.posture else None
+        # the compiled kernel's flat arguments
+        self._posture_q0 = home.q.copy() if self.posture is None else self.posture.q0
+        self._posture_kp = 0.0 if self.posture is None else float(self.posture.kp)
+        self._posture_kd = 0.0 if self.posture is None else float(self.posture.kd)
+        self._form_code = compiled.FORM_CODES[self.profile.lambda_form]
+        self._no_jdot = np.zeros(6)
+        if self.profile.jdot and self.backend == "compiled" and home.jdot_qdot is None:
+            raise ValueError("the profile's jdot needs states read with Jdot qdot")
 
     def _gains(self, values: dict) -> tuple[np.ndarray, np.ndarray]:
         return self._kp_fixed, np.ones(6)
@@ -470,9 +484,19 @@ class EEImpedance(ActionSpace):
         self._prev = (np.asarray(pos_goal, float).copy(), self._quat[-1].copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
-        return operational.ee_impedance(state, self._pos[k], self._quat[k], self._kp[k],
-                                        self._kd[k], self.posture, self.profile.lambda_form,
-                                        self.profile.jdot)
+        if self.backend == "numpy":  # the readable reference law
+            return operational.ee_impedance(state, self._pos[k], self._quat[k], self._kp[k],
+                                            self._kd[k], self.posture, self.profile.lambda_form,
+                                            self.profile.jdot)
+        out = np.empty(self.n_joints)
+        compiled.ee_impedance_torque(
+            state.jac_world, state.lambda_inv, state.mass_matrix, state.bias, state.q, state.qdot,
+            state.ee_twist_world, state.ee_pos_world, state.ee_quat_world, self._pos[k],
+            self._quat[k], self._kp[k], self._kd[k], self._posture_q0, self._posture_kp,
+            self._posture_kd, self.posture is not None, self._form_code,
+            self._no_jdot if state.jdot_qdot is None else state.jdot_qdot, self.profile.jdot,
+            state.torque_limit, out)
+        return out
 
 
 class EELow(EEImpedance):
@@ -520,9 +544,11 @@ def make_action_space(name: str, home: RobotState, n_substeps: int = N_SUBSTEPS,
     """Build an action space by name for an arm whose home-pose state is ``home``.
 
     ``options``: the fields of the space's config dataclass, plus ``interpolate`` (default True:
-    linear interpolation of targets and gains over the substeps; False: zero-order hold) and
+    linear interpolation of targets and gains over the substeps; False: zero-order hold),
     ``profile`` (a :class:`~vicesbook.control.profile.ControllerProfile` or its name; default
-    ``paper``).
+    ``paper``) and ``backend`` (``compiled``, the default when numba is installed, runs the
+    end-effector law as one numba kernel; ``numpy`` runs the reference functions of
+    :mod:`vicesbook.control.operational`; the joint-space laws are numpy in both).
     """
     try:
         cls = ACTION_SPACES[name]

@@ -33,6 +33,8 @@ class ArmController:
         profile: the controller profile (``paper``, the default, ``vicesbook`` or a
             :class:`~vicesbook.control.profile.ControllerProfile`): Lambda form, Jdot, stiffness
             scale, joint-velocity gains and the torque limits the laws saturate at.
+        backend: ``compiled`` (default with numba) or ``numpy`` (the reference law, to step
+            through): see :mod:`vicesbook.control.compiled`.
         **options: action-space options (see the config dataclasses in ``action_spaces``).
 
     ``step(action)`` returns False when the physics diverged during the step (MuJoCo's bad-qacc
@@ -41,7 +43,8 @@ class ArmController:
 
     def __init__(self, physics, arm: Arm, action_space: str | ActionSpace,
                  n_substeps: int = N_SUBSTEPS,
-                 profile: str | ControllerProfile | None = None, **options) -> None:
+                 profile: str | ControllerProfile | None = None, backend: str | None = None,
+                 **options) -> None:
         self.physics = physics
         self.arm = arm
         self.profile = resolve_profile(profile)
@@ -64,7 +67,7 @@ class ArmController:
             self.space = action_space
         else:
             self.space = make_action_space(action_space, self.home_state(), n_substeps,
-                                           profile=self.profile, **options)
+                                           profile=self.profile, backend=backend, **options)
         self.last_state: RobotState | None = None
         self.last_torque = np.zeros(len(arm.actuators))
 
@@ -132,12 +135,13 @@ class ArmController:
 def free_space_controller(robot: str = "panda", action_space: str = "vices",
                           tool: str | None = None,
                           profile: str | ControllerProfile | None = None,
-                          **options) -> ArmController:
+                          backend: str | None = None, **options) -> ArmController:
     """An :class:`ArmController` for an arm alone in free space, at rest at its home pose
     (``profile``: ``paper``, the default, or ``vicesbook``; see :mod:`vicesbook.control.profile`)."""
     arm, root = free_space_model(robot, tool)
     physics = mjcf.Physics.from_mjcf_model(root)
     arm.set_home(physics)
-    controller = ArmController(physics, arm, action_space, profile=profile, **options)
+    controller = ArmController(physics, arm, action_space, profile=profile, backend=backend,
+                               **options)
     controller.reset()
     return controller

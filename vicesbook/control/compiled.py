@@ -1,0 +1,236 @@
+"""The end-effector impedance law compiled with numba: the same arithmetic as
+:mod:`vicesbook.control.operational`, in one call instead of ~25 small numpy and MuJoCo calls.
+
+The numpy functions in :mod:`vicesbook.control.operational` stay the readable reference (the
+notebooks show them). This module re-implements exactly the same law for the 500 Hz loop:
+
+* the orientation error as MuJoCo's ``mju_subQuat`` followed by ``mju_rotVecQuat``;
+* the Cholesky factorisation with MuJoCo's ``mju_cholFactor`` pivot floor;
+* the three Lambda forms, the null-space posture term (always projected with the full Lambda),
+  the ``-Jdot qdot`` term, the bias torques and the saturation.
+
+Tests compare it with the reference on random states of both robots, every form and profile, to
+1e-9 N m. Select the path with ``backend="numpy" | "compiled"`` (see
+:class:`~vicesbook.control.loop.ArmController`); without numba installed only ``numpy`` exists.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is pinned in environment.txt
+    numba = None
+
+from vicesbook.control.operational import CHOLESKY_MINDIAG
+
+BACKENDS = ("compiled", "numpy")
+FORM_CODES = {"full": 0, "decoupled": 1, "blocks": 2}
+MJ_PI = math.pi
+MJ_MINVAL = 1e-15  # MuJoCo's mjMINVAL (mju_normalize3's threshold)
+
+AVAILABLE = numba is not None
+
+
+def default_backend() -> str:
+    return "compiled" if AVAILABLE else "numpy"
+
+
+def check_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if backend == "compiled" and not AVAILABLE:
+        raise ValueError("backend 'compiled' needs numba (pip install numba); use backend='numpy'")
+    return backend
+
+
+def _njit(fn):
+    if numba is None:  # pragma: no cover
+        return fn
+    return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+
+
+@_njit
+def _chol_factor(a, n, out):
+    """MuJoCo's mju_cholFactor: lower factor L (row-major, in ``out``) with pivots floored."""
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = a[i, j]
+    for j in range(n):
+        tmp = out[j, j]
+        for k in range(j):
+            tmp -= out[j, k] * out[j, k]
+        if tmp < CHOLESKY_MINDIAG:
+            tmp = CHOLESKY_MINDIAG
+        out[j, j] = math.sqrt(tmp)
+        inv = 1.0 / out[j, j]
+        for i in range(j + 1, n):
+            s = out[i, j]
+            for k in range(j):
+                s -= out[i, k] * out[j, k]
+            out[i, j] = s * inv
+
+
+@_njit
+def _chol_solve(chol, n, b, x):
+    """Solve L L^T x = b (MuJoCo's mju_cholSolve)."""
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= chol[i, k] * x[k]
+        x[i] = s / chol[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= chol[k, i] * x[k]
+        x[i] = s / chol[i, i]
+
+
+@_njit
+def _quat_mul(a, b, out):
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+
+
+@_njit
+def orientation_error(quat_goal, quat, out):
+    """World-frame rotation vector of ``R_goal R^T``: mju_subQuat then mju_rotVecQuat."""
+    neg = np.empty(4)
+    neg[0], neg[1], neg[2], neg[3] = quat[0], -quat[1], -quat[2], -quat[3]
+    dif = np.empty(4)
+    _quat_mul(neg, quat_goal, dif)
+    # mju_quat2Vel(res, dif, 1)
+    ax, ay, az = dif[1], dif[2], dif[3]
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    if norm < MJ_MINVAL:
+        ax, ay, az = 1.0, 0.0, 0.0
+    else:
+        ax, ay, az = ax / norm, ay / norm, az / norm
+    speed = 2.0 * math.atan2(norm, dif[0])
+    if speed > MJ_PI:
+        speed -= 2.0 * MJ_PI
+    lx, ly, lz = ax * speed, ay * speed, az * speed
+    # mju_rotVecQuat(res, local, quat)
+    if lx == 0.0 and ly == 0.0 and lz == 0.0:
+        out[0] = out[1] = out[2] = 0.0
+        return
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    # MuJoCo: tmp = w*vec + cross(q_vec, vec); res = vec + 2*cross(q_vec, tmp)
+    tx = w * lx + (y * lz - z * ly)
+    ty = w * ly + (z * lx - x * lz)
+    tz = w * lz + (x * ly - y * lx)
+    out[0] = lx + 2.0 * (y * tz - z * ty)
+    out[1] = ly + 2.0 * (z * tx - x * tz)
+    out[2] = lz + 2.0 * (x * ty - y * tx)
+
+
+@_njit
+def ee_impedance_torque(jac, lambda_inv, mass, bias, q, qdot, twist, ee_pos, ee_quat, pos_goal,
+                        quat_goal, kp, kd, q0, posture_kp, posture_kd, posture_on, form,
+                        jdot_qdot, jdot_on, limit, out):
+    """The saturated end-effector impedance torque into ``out`` (n,): see the module docstring.
+
+    ``form``: 0 full, 1 decoupled, 2 blocks. ``posture_on`` / ``jdot_on``: booleans.
+    """
+    n = q.shape[0]
+    a = np.empty(6)
+    err = np.empty(3)
+    orientation_error(quat_goal, ee_quat, err)
+    for i in range(3):
+        a[i] = kp[i] * (pos_goal[i] - ee_pos[i]) - kd[i] * twist[i]
+        a[3 + i] = kp[3 + i] * err[i] - kd[3 + i] * twist[3 + i]
+    if jdot_on:
+        for i in range(6):
+            a[i] -= jdot_qdot[i]
+    force = np.empty(6)
+    chol = np.empty((6, 6))
+    if form == 0 or form == 2 or posture_on:
+        _chol_factor(lambda_inv, 6, chol)
+    if form == 0:
+        rhs = np.empty(6)
+        a0 = np.zeros(n)
+        if posture_on:
+            for j in range(n):
+                a0[j] = posture_kp * (q0[j] - q[j]) - posture_kd * qdot[j]
+        for i in range(6):
+            s = a[i]
+            for j in range(n):
+                s -= jac[i, j] * a0[j]
+            rhs[i] = s
+        _chol_solve(chol, 6, rhs, force)
+    elif form == 1:
+        sub = np.empty((3, 3))
+        sub_chol = np.empty((3, 3))
+        part = np.empty(3)
+        res = np.empty(3)
+        for block in range(2):
+            o = 3 * block
+            for i in range(3):
+                part[i] = a[o + i]
+                for j in range(3):
+                    sub[i, j] = lambda_inv[o + i, o + j]
+            _chol_factor(sub, 3, sub_chol)
+            _chol_solve(sub_chol, 3, part, res)
+            for i in range(3):
+                force[o + i] = res[i]
+    else:
+        lam = np.empty((6, 6))
+        e = np.zeros(6)
+        col = np.empty(6)
+        for i in range(6):
+            e[:] = 0.0
+            e[i] = 1.0
+            _chol_solve(chol, 6, e, col)
+            for r in range(6):
+                lam[r, i] = col[r]
+        for i in range(3):
+            sp = 0.0
+            so = 0.0
+            for j in range(3):
+                sp += lam[i, j] * a[j]
+                so += lam[3 + i, 3 + j] * a[3 + j]
+            force[i] = sp
+            force[3 + i] = so
+    for j in range(n):
+        s = 0.0
+        for i in range(6):
+            s += jac[i, j] * force[i]
+        out[j] = s
+    if posture_on:
+        a0 = np.empty(n)
+        for j in range(n):
+            a0[j] = posture_kp * (q0[j] - q[j]) - posture_kd * qdot[j]
+        if form == 0:  # already inside force: tau = J^T Lambda (a - J a0) + M a0
+            for r in range(n):
+                s = 0.0
+                for c in range(n):
+                    s += mass[r, c] * a0[c]
+                out[r] += s
+        else:  # + M a0 - J^T Lambda_full J a0
+            ja0 = np.empty(6)
+            for i in range(6):
+                s = 0.0
+                for j in range(n):
+                    s += jac[i, j] * a0[j]
+                ja0[i] = s
+            lam_ja0 = np.empty(6)
+            _chol_solve(chol, 6, ja0, lam_ja0)
+            for r in range(n):
+                s = 0.0
+                for c in range(n):
+                    s += mass[r, c] * a0[c]
+                for i in range(6):
+                    s -= jac[i, r] * lam_ja0[i]
+                out[r] += s
+    for j in range(n):
+        v = out[j] + bias[j]
+        if v > limit[j]:
+            v = limit[j]
+        elif v < -limit[j]:
+            v = -limit[j]
+        out[j] = v
