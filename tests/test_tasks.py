@@ -157,14 +157,21 @@ def test_force_meter_reads_the_weight_of_a_resting_box():
     assert force[2] < 0  # the box pushes the table down
 
 
-def test_divergence_ends_the_episode_with_a_flag():
-    env = make("path_following", "panda", "vices", seed=0)
+@pytest.mark.parametrize("task, penalty", [("path_following", path_following.HIT_BONUS),
+                                           ("door", door_module.JOINT_LIMIT_PENALTY),
+                                           ("wiping", wiping.UNSAFE_PENALTY)])
+def test_divergence_costs_the_harshest_penalty_and_fails(task, penalty):
+    env = make(task, "panda", "vices", seed=0, **TASK_OPTIONS[task])
     env.reset()
-    env.step(np.zeros(18))
+    env.step(np.zeros(env.action_spec().shape))
     env.physics.data.qvel[:] = 1e12  # an exploded state: MuJoCo flags it and resets
-    ts = env.step(np.zeros(18))  # must not raise
-    assert ts.last() and ts.discount == 0.0 and ts.reward == 0.0
-    assert env.task.meters.diverged
+    ts = env.step(np.zeros(env.action_spec().shape))  # must not raise
+    # phase 1 (no energy penalty): exactly the task's harshest termination penalty
+    assert ts.last() and ts.discount == 0.0 and ts.reward == -penalty
+    assert env.task.divergence_penalty() == penalty == env.task.DIVERGENCE_PENALTY
+    assert env.task.meters.diverged and env.task.meters.success == 0.0
+    assert env.task.last_reward_terms == {"diverged": -penalty}
+    assert env.task.meters.summary()["success"] == 0.0
 
 
 def test_unknown_task_and_options_are_named():
@@ -190,7 +197,8 @@ def test_observations_read_the_same_on_both_robots_at_home(task):
     obs = {}
     for robot in ROBOTS:
         options = dict(TASK_OPTIONS[task])
-        env = make(task, robot, "vices", seed=0, **options)
+        # at home: without the start's joint noise (its effect differs between the arms)
+        env = make(task, robot, "vices", seed=0, start_noise=0.0, **options)
         obs[robot] = env.reset().observation
     for key in obs["panda"]:
         if key in ("stain_xy",):  # the wiping start is randomised around home: same seed, same draw

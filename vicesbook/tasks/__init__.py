@@ -35,7 +35,10 @@ def make(task: str, robot: str = "panda", action_space: str = "vices", seed: int
         action_space: one of the eight action-space names.
         seed: seeds every random draw of the episode initialisations.
         **options: task options (see each task class), e.g. ``energy_penalty`` for path
-            following, ``observation="lowdim"`` for wiping, ``action_space_options={...}``.
+            following, ``observation="lowdim"`` for wiping, ``action_space_options={...}``, and
+            for every task ``profile`` (the controller profile: ``"paper"``, the default, or
+            ``"vicesbook"``, or a :class:`~vicesbook.control.profile.ControllerProfile`) and
+            ``start_noise`` (joint noise of the start pose, rad; 0.02 by default, 0 for none).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")

@@ -7,26 +7,44 @@ kinematics), which :class:`ControlledEnvironment` arranges by overriding compose
 Meters every task reports (``task.meters``, reset each episode):
 
 * ``energy``: time integral of sum_i |tau_i| over the episode, N m s; the paper's proxy for
-  electric energy (motor current, hence power, proportional to torque).
-* ``force_mean`` / ``force_max``: norm of the net contact force the robot (arm and tool) applies
-  to the environment, sampled at every physics step, N.
+  electric energy (motor current, hence power, proportional to torque), gravity compensation
+  included (a Panda holding still at home costs ~0.84 N m s per control step).
+* ``energy_above_gravity``: time integral of sum_i |tau_i - h_i(q, qdot)|, N m s, with h MuJoCo's
+  bias torques (``qfrc_bias``: gravity + Coriolis/centrifugal) at the state the torque was
+  computed from. At rest h is exactly the gravity torque, so holding still costs 0: what is left
+  is the torque spent on accelerating the arm and on pushing the environment.
+* Contact force F, sampled at every physics step: the **sum of the magnitudes** of the contact
+  forces between the robot (arm and tool) and the environment, N (opposing contacts add up, they
+  do not cancel as in the net vector); contact torques (MuJoCo condim 4/6: torsional and rolling
+  friction) add ``|tau| / CONTACT_TORQUE_LEVER``. A substep is *in contact* when F > 0.
+  ``force_mean_contact`` is the mean of F over the substeps in contact (the paper's "mean force
+  applied"), ``force_p95`` its 95th percentile over the same substeps, ``force_max`` the peak,
+  ``contact_fraction`` the fraction of substeps in contact, ``force_mean_all`` the mean over every
+  substep, free motion included (``force_mean`` is a deprecated alias of it).
 * ``joint_limit_hits``: control steps with a joint within ``JOINT_LIMIT_MARGIN`` of its range.
 * ``collisions``: control steps with a contact between an arm link (not the tool) and the world.
-* ``diverged``: the physics became invalid (MuJoCo flagged bad qpos/qvel/qacc); the episode then
-  ends with reward 0 and discount 0 instead of raising.
+* ``diverged``: the physics became invalid (MuJoCo flagged bad qpos/qvel/qacc). The episode then
+  ends (discount 0) with reward ``-task.divergence_penalty()``, at least the task's harshest
+  termination penalty, so that diverging is never a cheaper way out; ``success`` is then 0.
 * ``success``: the paper's per-task definition, updated every step.
 
 Observations are expressed in the *task frame*: the robot base's axes, with the origin at the
-tool's nominal (home) position. The paper uses the robot frame; shifting its origin to the home
-tool position makes the same situation read the same numbers on every arm (the Panda's and the
-Sawyer's home tool positions differ by 16 cm in y and 7 cm in z), which zero-shot transfer
-between arms needs.
+tool's nominal (home) position. Orientation is observed as ``ee_ori``, the first two columns of
+``R R_home^T`` (the rotation from the tool's home orientation, world axes): identity
+``(1, 0, 0, 0, 1, 0)`` at home, and continuous everywhere, unlike a quaternion, whose
+``w >= 0`` sign convention flips right where a downward-pointing tool sits (``w ~ 0``). The
+paper uses the robot frame; shifting its origin to the home tool position makes the same
+situation read the same numbers on every arm (the Panda's and the Sawyer's home tool positions
+differ by 16 cm in y and 7 cm in z), which zero-shot transfer between arms needs.
+
+Every episode starts from the home pose plus Gaussian joint noise (``start_noise``, 0.02 rad by
+default); each task states what it does with it.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import mujoco
 import numpy as np
@@ -37,38 +55,103 @@ from dm_env import specs
 
 from vicesbook.control.action_spaces import N_SUBSTEPS
 from vicesbook.control.loop import ArmController
+from vicesbook.control.profile import ControllerProfile, resolve_profile
 from vicesbook.robots.arm import INTEGRATOR, PHYSICS_TIMESTEP, Arm
 
 CONTROL_TIMESTEP = 0.05  # s, 20 Hz policy (paper, section V)
 BASE_POS = (0.0, 0.0, 0.9)  # m: the arm's base on a 0.9 m pedestal above the floor
 JOINT_LIMIT_MARGIN = 0.01  # rad: closer than this to a joint's range end counts as a limit hit
 PAYLOAD = 40.0  # N: the robot's payload, above which forces are penalised (paper, section V)
+START_NOISE = 0.02  # rad: joint noise of the start pose (robosuite's default initialisation noise)
+# m: a contact torque tau counts as the force tau / 0.05 m: the force at the tool centre point
+# (5-6 cm from the flange on both tools) that loads the flange with the same moment
+CONTACT_TORQUE_LEVER = 0.05
+FORCE_LOG_CAPACITY = 8192  # substeps of contact force preallocated per episode (grows if needed)
 
 
 @dataclass
 class Meters:
-    """Episode meters (see the module docstring for definitions and units)."""
+    """Episode meters (see the module docstring for definitions and units).
+
+    ``record_force(F)`` logs one substep's contact force into a preallocated buffer (grown by
+    doubling), so that the 95th percentile costs nothing until ``summary()``.
+    """
 
     energy: float = 0.0
+    energy_above_gravity: float = 0.0
     force_sum: float = 0.0
     force_max: float = 0.0
     force_samples: int = 0
+    contact_samples: int = 0
     joint_limit_hits: int = 0
     collisions: int = 0
     diverged: bool = False
     success: float = 0.0
     steps: int = 0
+    _forces: np.ndarray = field(default_factory=lambda: np.empty(FORCE_LOG_CAPACITY), repr=False)
+
+    def record_force(self, force: float) -> None:
+        n = self.force_samples
+        if n == self._forces.size:
+            self._forces = np.concatenate((self._forces, np.empty(n)))
+        self._forces[n] = force
+        self.force_samples = n + 1
+        self.force_sum += force
+        if force > 0.0:
+            self.contact_samples += 1
+            if force > self.force_max:
+                self.force_max = force
+
+    @property
+    def forces(self) -> np.ndarray:
+        """F at every substep of the episode so far, N (a view)."""
+        return self._forces[:self.force_samples]
+
+    @property
+    def force_mean_all(self) -> float:
+        """Mean of F over every substep, free motion included, N."""
+        return self.force_sum / max(self.force_samples, 1)
 
     @property
     def force_mean(self) -> float:
-        return self.force_sum / max(self.force_samples, 1)
+        """Deprecated alias of :attr:`force_mean_all` (it is *not* the mean force in contact)."""
+        return self.force_mean_all
+
+    @property
+    def force_mean_contact(self) -> float:
+        """Mean of F over the substeps in contact (F > 0), N; 0 without contact."""
+        return self.force_sum / self.contact_samples if self.contact_samples else 0.0
+
+    @property
+    def force_p95(self) -> float:
+        """95th percentile of F over the substeps in contact, N; 0 without contact."""
+        if not self.contact_samples:
+            return 0.0
+        f = self.forces
+        return float(np.percentile(f[f > 0.0], 95))
+
+    @property
+    def contact_fraction(self) -> float:
+        """Fraction of the substeps in contact."""
+        return self.contact_samples / max(self.force_samples, 1)
 
     def summary(self) -> dict:
         out = asdict(self)
-        out.pop("force_sum")
-        out.pop("force_samples")
-        out["force_mean"] = self.force_mean
+        for key in ("force_sum", "force_samples", "contact_samples", "_forces"):
+            out.pop(key)
+        out.update(force_mean_all=self.force_mean_all, force_mean=self.force_mean_all,
+                   force_mean_contact=self.force_mean_contact, force_p95=self.force_p95,
+                   contact_fraction=self.contact_fraction)
         return out
+
+
+def joint_observables(arm) -> dict:
+    """``joint_pos`` (rad) and ``joint_vel`` (rad/s) of the arm's joints: the sensitivity-check
+    option ``joint_observations=True`` of every task (the paper observes only the end effector,
+    so a joint-space agent cannot see its own joint limits, which end door and wiping episodes)."""
+    joints = arm.joints
+    return {"joint_pos": observable.Generic(lambda physics: physics.bind(joints).qpos.copy()),
+            "joint_vel": observable.Generic(lambda physics: physics.bind(joints).qvel.copy())}
 
 
 class Arena(composer.Arena):
@@ -107,7 +190,9 @@ class ContactForceMeter:
     """Net contact force between two sets of geoms, world frame, N.
 
     ``net_force(physics)`` sums, over active contacts with one geom in ``geoms_a`` and the other
-    in ``geoms_b``, the contact force that the ``a`` side applies to the ``b`` side.
+    in ``geoms_b``, the contact force that the ``a`` side applies to the ``b`` side (a vector:
+    opposing contacts cancel); ``measure()`` sums the contacts' force magnitudes (the meters'
+    and penalties' F) and their normal components.
     """
 
     def __init__(self, physics, geoms_a, geoms_b) -> None:
@@ -138,6 +223,35 @@ class ContactForceMeter:
             total += f_world if a_on_b[i] else -f_world
         return total
 
+    def measure(self) -> tuple[float, float]:
+        """``(F, F_normal)`` over the active contacts between the two sets, N.
+
+        F is the sum of the contact force magnitudes ``|f_c|`` (normal and friction), plus, for
+        contacts that carry torques (condim 4 or 6), ``|tau_c| / CONTACT_TORQUE_LEVER``. With the
+        default condim-3 point contacts no contact transmits a torque: a torque the robot exerts
+        on the environment (e.g. twisting the door handle) is a moment of opposing contact forces,
+        which the sum of magnitudes counts (the net vector cancels them). ``F_normal`` is the sum
+        of the normal components alone (the pressing force of a pad on a surface).
+        """
+        d = self._d
+        if d.ncon == 0:
+            return 0.0, 0.0
+        contact = d.contact
+        g1, g2 = contact.geom1, contact.geom2
+        relevant = (self._in_a[g1] & self._in_b[g2]) | (self._in_b[g1] & self._in_a[g2])
+        if not relevant.any():
+            return 0.0, 0.0
+        f6, m = self._f6, self._m
+        total = normal = 0.0
+        for i in np.flatnonzero(relevant):
+            mujoco.mj_contactForce(m, d, int(i), f6)
+            normal += f6[0]
+            total += math.sqrt(f6[0] * f6[0] + f6[1] * f6[1] + f6[2] * f6[2])
+            if f6[3] or f6[4] or f6[5]:
+                total += math.sqrt(f6[3] * f6[3] + f6[4] * f6[4] + f6[5] * f6[5]) / \
+                    CONTACT_TORQUE_LEVER
+        return total, normal
+
     def any_contact(self) -> bool:
         d = self._d
         if d.ncon == 0:
@@ -160,13 +274,28 @@ class ControlledTask(composer.Task):
         time_limit: episode length, s.
         terminate_on_joint_limit: end the episode (with the limit penalty) at a joint limit.
         action_space_options: options for the action space's config dataclass.
+        profile: the controller profile, ``paper`` (default), ``vicesbook`` or a
+            :class:`~vicesbook.control.profile.ControllerProfile` (see that module).
+        start_noise: standard deviation of the Gaussian noise added to every arm joint of the
+            home pose at each reset, rad (``START_NOISE`` = 0.02, robosuite's default
+            initialisation noise; 0 turns it off). Tasks may then adjust the pose (see each).
     """
 
     video_camera = "overview"  # the camera videos for people use by default
+    # reward of a step whose physics diverged (negated): each task sets it to at least its
+    # harshest termination penalty, so that diverging never costs less than failing
+    DIVERGENCE_PENALTY: float = 0.0
 
     def __init__(self, robot: str, action_space: str, tool: str | None, time_limit: float,
                  terminate_on_joint_limit: bool = True,
-                 action_space_options: dict | None = None) -> None:
+                 action_space_options: dict | None = None,
+                 profile: str | ControllerProfile | None = None,
+                 start_noise: float = START_NOISE) -> None:
+        if not (np.isfinite(start_noise) and start_noise >= 0):
+            raise ValueError(f"start_noise must be a finite standard deviation >= 0 rad, "
+                             f"got {start_noise!r}")
+        self.profile = resolve_profile(profile)
+        self.start_noise = float(start_noise)
         self._arena = Arena()
         self._arm = Arm(robot=robot, tool=tool)
         self._arena.attach(self._arm).pos = BASE_POS
@@ -230,14 +359,20 @@ class ControlledTask(composer.Task):
         self._arm.set_home(physics)
         physics.forward()
         self.controller = ArmController(physics, self._arm, self._space_name, N_SUBSTEPS,
-                                        **self._space_options)
-        self.ee_home = self.controller.home_state().ee_pos_world.copy()
+                                        profile=self.profile, **self._space_options)
+        home = self.controller.home_state()
+        self.ee_home = home.ee_pos_world.copy()
+        self.ee_home_quat = home.ee_quat_world.copy()
+        home_rot = np.empty(9)
+        mujoco.mju_quat2Mat(home_rot, self.ee_home_quat)
+        self._ee_home_rot = home_rot.reshape(3, 3)
         env_geoms = self.environment_geoms()
         robot_geoms = list(self._arm.mjcf_model.find_all("geom"))
         self._force_meter = ContactForceMeter(physics, robot_geoms, env_geoms)
         self._collision_meter = ContactForceMeter(physics, self._arm.collision_geoms, env_geoms)
         joints = physics.bind(self._arm.joints)
         self._joint_range = np.array(joints.range)
+        self.substep_ee_pos = np.zeros((N_SUBSTEPS, 3))  # tool position at each substep's start
 
     def action_spec(self, physics):
         space = self.controller.space
@@ -246,6 +381,12 @@ class ControlledTask(composer.Task):
 
     def initialize_episode(self, physics, random_state) -> None:
         self._arm.set_home(physics)
+        if self.start_noise > 0:  # q = q_home + N(0, start_noise^2), inside the joint ranges
+            joints = physics.bind(self._arm.joints)
+            lo, hi = self._joint_range[:, 0], self._joint_range[:, 1]
+            noise = random_state.normal(0.0, self.start_noise, size=lo.size)
+            joints.qpos = np.clip(joints.qpos + noise, lo + JOINT_LIMIT_MARGIN,
+                                  hi - JOINT_LIMIT_MARGIN)
         self._initialize_episode(physics, random_state)
         physics.forward()
         self.controller.reset()
@@ -269,19 +410,33 @@ class ControlledTask(composer.Task):
                                          or not ctrl.state_is_finite()):
             self.meters.diverged = True
             raise control.PhysicsError("physics diverged (MuJoCo flagged a bad qpos/qvel/qacc)")
+        if k == 0:  # per-step accumulators (read by the tasks' rewards in after_step)
+            self.step_start_energy = self.meters.energy
+            self.step_force_max = 0.0
+            self.step_force_excess = 0.0
+            self.step_contact_substeps = 0
         m = self.meters
-        m.energy += float(np.abs(ctrl.last_torque).sum()) * PHYSICS_TIMESTEP
-        f = self._force_meter.net_force()
-        force = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-        m.force_sum += force
-        m.force_samples += 1
-        m.force_max = max(m.force_max, force)
-        self.step_force_max = max(self.step_force_max, force)
+        tau, state = ctrl.last_torque, ctrl.last_state
+        m.energy += float(np.abs(tau).sum()) * PHYSICS_TIMESTEP
+        m.energy_above_gravity += float(np.abs(tau - state.bias).sum()) * PHYSICS_TIMESTEP
+        self.substep_ee_pos[k] = state.ee_pos_world  # where the tool was during this step
+        force = self._force_meter.measure()[0]
+        m.record_force(force)
+        if force > 0.0:
+            self.step_contact_substeps += 1
+            if force > self.step_force_max:
+                self.step_force_max = force
+            if force > PAYLOAD:  # time-averaged excess over the payload, in payload units
+                self.step_force_excess += (force - PAYLOAD) / (PAYLOAD * ctrl.n_substeps)
 
     def after_step(self, physics, random_state) -> None:
         physics.forward()  # observations and rewards see the final state of this control step
         m = self.meters
         m.steps += 1
+        if m.diverged:  # MuJoCo has reset the state: nothing to score; a divergence is a failure
+            m.success = 0.0
+            self._terms = {}
+            return
         q = physics.bind(self._arm.joints).qpos
         lo, hi = self._joint_range[:, 0], self._joint_range[:, 1]
         self._joint_limit_now = bool(np.any((q < lo + JOINT_LIMIT_MARGIN) |
@@ -291,6 +446,10 @@ class ControlledTask(composer.Task):
         m.collisions += int(self._collision_now)
         self._update(physics)
         m.success = float(self._success(physics))
+
+    def divergence_penalty(self) -> float:
+        """The (positive) penalty of a diverging step; see ``DIVERGENCE_PENALTY``."""
+        return float(self.DIVERGENCE_PENALTY)
 
     def get_reward(self, physics) -> float:
         total, terms = self._reward(physics)
@@ -312,10 +471,9 @@ class ControlledTask(composer.Task):
         def ee_pos(physics):  # task frame: base axes, origin at the tool's home position
             return physics.bind(site).xpos - self.ee_home
 
-        def ee_quat(physics):
-            quat = np.empty(4)
-            mujoco.mju_mat2Quat(quat, physics.bind(site).xmat)
-            return quat if quat[0] >= 0 else -quat  # one hemisphere: q and -q are one rotation
+        def ee_ori(physics):  # R R_home^T, first two columns: identity at home, continuous
+            rel = physics.bind(site).xmat.reshape(3, 3) @ self._ee_home_rot.T
+            return np.concatenate((rel[:, 0], rel[:, 1]))
 
         def ee_vel(physics):
             vel = np.empty(6)
@@ -323,7 +481,7 @@ class ControlledTask(composer.Task):
                                      physics.model.name2id(site.full_identifier, "site"), vel, 0)
             return np.concatenate((vel[3:], vel[:3]))  # [v; w], world-aligned = base-aligned
 
-        obs = {"ee_pos": observable.Generic(ee_pos), "ee_quat": observable.Generic(ee_quat),
+        obs = {"ee_pos": observable.Generic(ee_pos), "ee_ori": observable.Generic(ee_ori),
                "ee_vel": observable.Generic(ee_vel)}
         obs.update(self._extra_observables())
         return obs
@@ -337,7 +495,8 @@ class ControlledEnvironment(composer.Environment):
 
     Divergence raises ``PhysicsError`` inside the substep; with
     ``raise_exception_on_physics_error=False`` (the default here) composer ends the episode with
-    reward 0 and discount 0, and ``task.meters.diverged`` records it.
+    discount 0, ``task.meters.diverged`` records it, and :meth:`step` replaces composer's reward 0
+    by ``-task.divergence_penalty()`` (term ``diverged``) and sets the episode's success to 0.
     """
 
     def __init__(self, task: ControlledTask, random_state=None, **kwargs) -> None:
@@ -351,7 +510,16 @@ class ControlledEnvironment(composer.Environment):
 
     def step(self, action):
         self._substep_index = 0
-        return super().step(action)
+        task = self._task
+        diverged_before = task.meters.diverged
+        timestep = super().step(action)
+        if task.meters.diverged and not diverged_before:
+            # composer ended the episode with reward 0 and discount 0: charge the penalty instead
+            penalty = task.divergence_penalty()
+            task.meters.success = 0.0
+            task.last_reward_terms = {"diverged": -penalty}
+            timestep = timestep._replace(reward=-penalty)
+        return timestep
 
     def _substep(self, action) -> None:
         self._task.control_substep(self._physics, self._substep_index)

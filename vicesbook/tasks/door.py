@@ -12,19 +12,40 @@ needs 2.5 / 0.25 = 10 N at the handle before the door moves. With a delta action
 5 cm, an end-effector impedance policy pushes with at most about Lambda kp 0.05 m: at ee_low
 (kp = 10 1/s^2) that is ~5 N on the Panda and ~3 N on the Sawyer (Lambda_xx ~ 10 and 6 kg), below
 the friction, so ee_low cannot open the door, as the paper reports; ee_medium (~75 N) and vices
-can. Leaf: 0.35 x 0.8 x 0.02 m, 4 kg.
+can. ee_low therefore fails the door *by construction* of these numbers (5 N is below the 10 N the
+handle needs): the paper's finding is reproduced by the friction we chose, not learned. The
+friction is not tuned to make any finding come out; it is a hinge a 40 N payload arm opens with
+a quarter of its payload. Leaf: 0.35 x 0.8 x 0.02 m, 4 kg.
 
 Reward per control step (terms in ``task.last_reward_terms``):
 
 * ``progress``: ``PROGRESS_WEIGHT (|theta_prev - theta_goal| - |theta - theta_goal|) / theta_goal``;
 * ``bonus``: ``BONUS`` while |theta - theta_goal| < 5 degrees;
-* ``force``: ``-FORCE_WEIGHT max(0, F - 40 N) / 40 N``, F the largest contact force on the
-  environment during the step;
+* ``force``: ``-FORCE_WEIGHT`` x the step's time-averaged excess over the payload,
+  ``mean_k max(0, F_k - 40 N) / 40 N`` over the 25 physics steps k: every substep above the
+  payload counts, in proportion to its excess and duration (a one-substep spike at first contact
+  costs 1/25 of the same force held for the whole step). F_k is the **sum of the magnitudes** of
+  the contact forces between the robot and the door (normal and friction; the net vector would
+  cancel the two fingers' opposing pushes), plus contact torques converted to forces as
+  ``|tau| / CONTACT_TORQUE_LEVER`` (0.05 m, the tcp-to-flange distance). The condim-3 finger
+  contacts carry no torque themselves: a torque the gripper puts on the handle is a couple of
+  finger forces, and the sum of magnitudes counts both (the paper: "forces and torques exerted on
+  the environment that go beyond the payload");
 * ``collision``: ``-COLLISION_PENALTY`` in steps where an arm link (not the gripper) touches
   the door;
-* ``joint_limit``: ``-JOINT_LIMIT_PENALTY``, and the episode terminates.
+* ``joint_limit``: ``-JOINT_LIMIT_PENALTY``, and the episode terminates;
+* ``diverged``: ``-DIVERGENCE_PENALTY`` = ``-JOINT_LIMIT_PENALTY`` if the physics diverges (the
+  episode ends and counts as a failure), so that diverging is never cheaper than a joint limit.
+
+Observations: end-effector pose and velocity, door angle and velocity (paper);
+``joint_observations=True`` adds ``joint_pos`` / ``joint_vel`` (a sensitivity check).
 
 Success (paper): ``1 - |theta - theta_goal| / theta_goal``.
+
+Start state (each episode): the door closed at rest; the arm at its home pose plus
+``N(0, start_noise^2)`` joint noise (0.02 rad by default), then moved by inverse kinematics so
+that the cage centre sits at its home position plus ``U(-1 cm, 1 cm)`` along the bar (z) and the
+fingers' width (y), with the noisy tool orientation kept: the handle stays caged.
 """
 
 from __future__ import annotations
@@ -33,9 +54,10 @@ import numpy as np
 from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
 
+from vicesbook.control.ik import solve_ik
 from vicesbook.control.interpolation import rotate_quat
 from vicesbook.control.operational import orientation_error
-from vicesbook.tasks.base import PAYLOAD, ControlledTask
+from vicesbook.tasks.base import START_NOISE, ControlledTask, joint_observables
 
 THETA_GOAL = np.deg2rad(60.0)  # rad, paper
 BONUS_TOLERANCE = np.deg2rad(5.0)  # rad, paper
@@ -49,7 +71,9 @@ BONUS = 1.0
 FORCE_WEIGHT = 1.0
 COLLISION_PENALTY = 1.0
 JOINT_LIMIT_PENALTY = 10.0
+DIVERGENCE_PENALTY = JOINT_LIMIT_PENALTY  # the harshest termination penalty of the task
 TIME_LIMIT = 10.0  # s: 200 control steps
+START_OFFSET = 0.01  # m: the cage's start offset range along the bar and the fingers (caged)
 XYAXES_SIDE = [0.982, -0.189, 0, 0.083, 0.433, 0.898]  # camera looking at (0.5, 0.05, 0.95)
 
 
@@ -105,11 +129,16 @@ class DoorOpening(ControlledTask):
     """Door opening with the closed gripper."""
 
     def __init__(self, robot: str = "panda", action_space: str = "vices",
-                 time_limit: float = TIME_LIMIT, action_space_options: dict | None = None) -> None:
+                 time_limit: float = TIME_LIMIT, action_space_options: dict | None = None,
+                 profile=None, start_noise: float = START_NOISE,
+                 joint_observations: bool = False) -> None:
+        self.joint_observations = joint_observations
         super().__init__(robot, action_space, tool="closed_gripper", time_limit=time_limit,
-                         terminate_on_joint_limit=True, action_space_options=action_space_options)
+                         terminate_on_joint_limit=True, action_space_options=action_space_options,
+                         profile=profile, start_noise=start_noise)
 
     video_camera = "door_side"
+    DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
 
     def _build_scene(self) -> None:
         self.door = Door()
@@ -133,6 +162,15 @@ class DoorOpening(ControlledTask):
         self._hinge.qpos = 0.0
         self._hinge.qvel = 0.0
         self._theta_prev = 0.0
+        # start randomisation: the base adds N(0, start_noise^2) joint noise to the home pose;
+        # then inverse kinematics puts the cage back around the handle, U(-START_OFFSET,
+        # START_OFFSET) along the bar (z) and along the fingers' width (y), keeping the noisy
+        # tool orientation and, from that seed, a perturbed arm posture
+        if self.start_noise > 0:
+            physics.forward()
+            noisy = self.controller.reader.read_kinematics(physics.data.ptr)
+            offset = np.array([0.0, *random_state.uniform(-START_OFFSET, START_OFFSET, 2)])
+            solve_ik(self.controller, self.ee_home + offset, noisy[1])
 
     def door_angle(self, physics) -> float:
         return float(self._hinge.qpos[0])
@@ -144,7 +182,7 @@ class DoorOpening(ControlledTask):
         terms = {
             "progress": PROGRESS_WEIGHT * (err_prev - err) / THETA_GOAL,
             "bonus": BONUS if err < BONUS_TOLERANCE else 0.0,
-            "force": -FORCE_WEIGHT * max(0.0, self.step_force_max - PAYLOAD) / PAYLOAD,
+            "force": -FORCE_WEIGHT * self.step_force_excess,
             "collision": -COLLISION_PENALTY if self._collision_now else 0.0,
             "joint_limit": -JOINT_LIMIT_PENALTY if self._joint_limit_now else 0.0,
         }
@@ -157,15 +195,20 @@ class DoorOpening(ControlledTask):
         return door_success(self.door_angle(physics))
 
     def _extra_observables(self) -> dict:
-        return {
-            "door_angle": observable.Generic(lambda physics: np.atleast_1d(self._hinge.qpos.copy())),
-            "door_velocity": observable.Generic(lambda physics: np.atleast_1d(self._hinge.qvel.copy())),
-        }
+        obs = joint_observables(self._arm) if self.joint_observations else {}
+        obs.update(
+            door_angle=observable.Generic(lambda physics: np.atleast_1d(self._hinge.qpos.copy())),
+            door_velocity=observable.Generic(
+                lambda physics: np.atleast_1d(self._hinge.qvel.copy())),
+        )
+        return obs
 
 
-def scripted_policy(env, lead: float = np.deg2rad(10.0)):
+def scripted_policy(env, lead: float = np.deg2rad(15.0)):
     """Reference solution: move the cage along the handle's arc, ``lead`` ahead of the door,
-    turning the gripper with the leaf; stop at the goal. Works in ``ee_*`` and ``vices``."""
+    turning the gripper with the leaf; stop at the goal. Works in ``ee_*`` and ``vices``. (A 15
+    degree lead: with the paper profile's decoupled Lambda a 10 degree lead left the Sawyer 8-20
+    degrees short of the goal.)"""
     task = env.task
     physics = env.physics
     space = task.controller.space

@@ -4,30 +4,57 @@ Scene (relative to the wiping tool's home pose, so that every arm sees the same 
 
 * a table whose top lies ``U(TABLE_DROP)`` = 4-10 cm below the pad at home, drawn each episode
   and not observed; its sliding friction, along both tangent axes, is drawn from U(0.1, 1.0)
-  (paper) and governs the pad-table contact (the table geom has contact priority);
+  (paper) and set on the pad geom each episode too: the pad has the higher contact priority, so
+  its softness and this friction govern the pad-table contact;
 * a stain of ``N_ELEMENTS`` thin (1 mm) discs of radius ``ELEMENT_RADIUS``, laid as a random
   continuous curve (steps of ``ELEMENT_SPACING``, smooth random heading) on the table top; an
-  element is wiped (and disappears) when the pad is in contact with the table and the element's
-  centre lies under the pad's 8 x 8 cm face; checked every 5 physics steps (10 ms);
+  element is wiped (and disappears) when the pad *presses*: the pad's normal force on the table,
+  averaged over the check window of ``WIPE_CHECK_EVERY`` = 5 physics steps (10 ms), is at least
+  ``WIPE_FORCE_THRESHOLD``, and the element's centre lies under the pad's 8 x 8 cm face. A pad
+  that hovers, grazes or rests lightly wipes nothing (the paper: "the agent needs to press the
+  tool against the surface so as to be able to wipe elements");
 * the soft pad of :class:`vicesbook.robots.WipingTool` (force grows with penetration);
 * the start pose is randomised: the pad starts ``U(-START_XY, START_XY)`` around its home
-  position in x and y, same height and orientation (placed by inverse kinematics).
+  position in x and y, same height and orientation, placed by inverse kinematics from the home
+  pose plus ``N(0, start_noise^2)`` joint noise (so the arm's posture varies too).
 
 Reward per control step (terms in ``task.last_reward_terms``):
 
 * ``wipe``: ``WIPE_REWARD`` per element wiped in the step;
 * ``complete``: ``COMPLETION_BONUS`` once, when the last element is wiped (the episode ends);
-* ``contact``: ``CONTACT_REWARD`` while the pad touches the table;
-* ``force``: ``-FORCE_WEIGHT max(0, F - 40 N) / 40 N``, F the largest force in the step;
+* ``contact``: ``CONTACT_REWARD`` x the fraction of the step's 25 physics steps in which the pad
+  touches the table (any contact force);
+* ``force``: ``-FORCE_WEIGHT`` x the step's time-averaged excess over the payload,
+  ``mean_k max(0, F_k - 40 N) / 40 N`` over the 25 physics steps k, F the summed contact-force
+  magnitude of :mod:`vicesbook.tasks.base`: every substep above 40 N counts, in proportion to
+  its excess and duration (a 1-substep spike costs 1/25 of the same force held for the step);
 * ``unsafe``: ``-UNSAFE_PENALTY`` at a joint limit or an arm-link (non-tool) contact with the
-  table, and the episode terminates.
+  table, and the episode terminates;
+* ``diverged``: ``-DIVERGENCE_PENALTY`` = ``-UNSAFE_PENALTY`` if the physics diverges (the episode
+  ends and counts as a failure, see :mod:`vicesbook.tasks.base`).
 
 Success (paper): the fraction of elements wiped.
 
 Observations: ``image``, 48x48x3 RGB (uint8) from a fixed camera above the table, rendered with
 the cheap settings of FACTS.md (collision geoms only, no shadows or reflections), plus the
 end-effector pose and velocity; ``observation="lowdim"`` replaces the image with the stain
-elements' positions relative to the pad (x, y per element) and their wiped flags.
+elements' positions relative to the pad (x, y per element) and their wiped flags. That is
+privileged information the paper's agent does not have (it sees only the image): ``lowdim`` is
+an ablation for cheap sensitivity checks and scripted references, not the paper's task.
+``joint_observations=True`` adds ``joint_pos`` / ``joint_vel`` (also an ablation: the paper
+observes only the end effector).
+
+Fixed-impedance end-effector spaces and the wrist limit: pressing with a zero rotation delta,
+``ee_low`` / ``ee_medium`` / ``ee_high`` tilt the pad under the table's friction by 22-32 degrees
+and drive the Panda's joint 6 into its limit (3.752 rad) within 28-83 steps, which ends the
+episode. That is the goal convention, not the physics: the orientation goal is relative to the
+*measured* pose (paper, eq. 5, and its lineage), so a zero delta re-anchors the goal at every
+step wherever friction has turned the tool, and the stiffness only resists the tilt within one
+step. A policy that commands the rotation back (``delta_ori`` towards the home orientation, which
+it observes in ``ee_ori``) keeps the tilt under 5 degrees and the wrist off its limit in all
+three fixed spaces (measured: 100 % wiped on seeds 0 and 1 with ee_medium and ee_high). We keep
+the paper's convention: holding the tool level is part of what a fixed-impedance agent must
+learn, and :func:`scripted_policy` does it.
 """
 
 from __future__ import annotations
@@ -38,7 +65,10 @@ from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
 
 from vicesbook.control.ik import solve_ik
-from vicesbook.tasks.base import PAYLOAD, ContactForceMeter, ControlledTask
+from vicesbook.control.operational import orientation_error
+from vicesbook.robots.tools import pad_solref
+from vicesbook.tasks.base import (START_NOISE, ContactForceMeter, ControlledTask,
+                                  joint_observables)
 
 N_ELEMENTS = 30
 ELEMENT_RADIUS = 0.015  # m
@@ -52,11 +82,19 @@ FRICTION = (0.1, 1.0)  # sliding friction range (paper)
 START_XY = 0.05  # m
 PAD_HALF = 0.04  # m: half side of the pad's face (see WipingTool)
 WIPE_CHECK_EVERY = 5  # physics steps
+# N: the pad's mean normal force over a check window needed to wipe. A quarter of the 40 N
+# payload and about half of what the scripted pressing reference applies in contact (19-29 N on
+# the Sawyer and the Panda, seed 0; the paper's VICES agents pressed with a 28 N mean), and 3-8
+# times a light touch: ee_low, whose spring can push at most kp Lambda delta = 10 1/s^2 x ~5 kg x
+# 0.03 m, rests on the table at 1-3 N (previously it wiped 47-77 % that way), and a light-touch
+# VICES policy pressed ~5 N (issue 9).
+WIPE_FORCE_THRESHOLD = 10.0
 WIPE_REWARD = 1.0
 COMPLETION_BONUS = 10.0
 CONTACT_REWARD = 0.01
 FORCE_WEIGHT = 0.05
 UNSAFE_PENALTY = 10.0
+DIVERGENCE_PENALTY = UNSAFE_PENALTY  # the harshest termination penalty of the task
 TIME_LIMIT = 15.0  # s: 300 control steps
 IMAGE_SIZE = 48  # px
 OBSERVATIONS = ("image", "lowdim")
@@ -125,22 +163,30 @@ class SurfaceWiping(ControlledTask):
 
     def __init__(self, robot: str = "panda", action_space: str = "vices",
                  observation: str = "image", time_limit: float = TIME_LIMIT,
-                 action_space_options: dict | None = None) -> None:
+                 action_space_options: dict | None = None, profile=None,
+                 start_noise: float = START_NOISE, joint_observations: bool = False) -> None:
         if observation not in OBSERVATIONS:
             raise ValueError(f"unknown observation {observation!r}; choose one of "
                              f"{', '.join(OBSERVATIONS)}")
         self.observation = observation
+        self.joint_observations = joint_observations
         self.wiped = np.zeros(N_ELEMENTS, bool)
         self.stain_xy = np.zeros((N_ELEMENTS, 2))
         super().__init__(robot, action_space, tool="wiping_tool", time_limit=time_limit,
-                         terminate_on_joint_limit=True, action_space_options=action_space_options)
+                         terminate_on_joint_limit=True, action_space_options=action_space_options,
+                         profile=profile, start_noise=start_noise)
 
     def _build_scene(self) -> None:
         self.table = Table()
         self._table_frame = self._arena.attach(self.table)
+        # elliptic friction cones: the pad's softness must not depend on the sampled friction
+        # (pyramidal cones scale the contact regulariser by mu^2 (1 + mu^2) / 2; see WipingTool)
+        self._arena.mjcf_model.option.cone = "elliptic"
         if self.observation == "image":
             # cheap offscreen buffer for the agent's camera (FACTS.md: 4x multisampling x ~2)
             self._arena.mjcf_model.visual.quality.offsamples = 0
+
+    DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
 
     def environment_geoms(self) -> list:
         return [self.table.top]
@@ -154,6 +200,9 @@ class SurfaceWiping(ControlledTask):
         self._pad_id = physics.model.name2id(tool.mjcf_model.find("geom", "pad").full_identifier,
                                              "geom")
         self._pad_meter_geoms = [tool.mjcf_model.find("geom", "pad")]
+        self._pad = physics.bind(self._pad_meter_geoms[0])
+        # the pad's softness in N/m, whatever the arm (see vicesbook.robots.tools.pad_solref)
+        self._pad.solref = pad_solref(float(physics.model.body_invweight0[self._pad.bodyid, 0]))
         self._pad_contact = ContactForceMeter(physics, self._pad_meter_geoms, [self.table.top])
         self._camera_id = physics.model.name2id(self.table.camera.full_identifier, "camera")
         self._renderer = None  # created on first use (an EGL context per task instance)
@@ -167,13 +216,16 @@ class SurfaceWiping(ControlledTask):
         self._frame.pos = [center[0], center[1], self.table_height]
         self.friction = random_state.uniform(*FRICTION)
         self._top.friction = [self.friction, 0.005, 0.0001]
+        self._pad.friction = [self.friction, 0.005, 0.0001]  # the pad governs its contact
         self.stain_xy = center + random_stain(random_state)
         self._elements.pos = np.column_stack(
             (self.stain_xy - center, np.full(N_ELEMENTS, ELEMENT_HALF_HEIGHT)))
         self._elements.rgba = [0.15, 0.35, 0.85, 1]
         self.wiped = np.zeros(N_ELEMENTS, bool)
         self._wiped_before = 0
-        self._substeps = 0
+        self._window_normal = 0.0  # summed pad normal force in the current wipe-check window
+        self.pad_normal_force = 0.0  # N, the last substep's
+        self._pad_contact_substeps = 0
         start = self.ee_home + np.array([*random_state.uniform(-START_XY, START_XY, 2), 0.0])
         physics.forward()
         solve_ik(self.controller, start, self._ee_home_quat)
@@ -181,8 +233,9 @@ class SurfaceWiping(ControlledTask):
     def pad_in_contact(self) -> bool:
         return self._pad_contact.any_contact()
 
-    def _wipe_check(self, physics) -> None:
-        if not self.pad_in_contact():
+    def _wipe_check(self, physics, window_normal_force: float) -> None:
+        """Wipe the elements under the pad if it pressed hard enough over the window."""
+        if window_normal_force < WIPE_FORCE_THRESHOLD:
             return
         pad_pos = physics.data.geom_xpos[self._pad_id]
         pad_rot = physics.data.geom_xmat[self._pad_id].reshape(3, 3)
@@ -197,8 +250,15 @@ class SurfaceWiping(ControlledTask):
 
     def control_substep(self, physics, k: int) -> None:
         super().control_substep(physics, k)
+        if k == 0:
+            self._pad_contact_substeps = 0
+        total, normal = self._pad_contact.measure()
+        self.pad_normal_force = normal
+        self._pad_contact_substeps += total > 0.0
+        self._window_normal += normal
         if (k + 1) % WIPE_CHECK_EVERY == 0:
-            self._wipe_check(physics)
+            self._wipe_check(physics, self._window_normal / WIPE_CHECK_EVERY)
+            self._window_normal = 0.0
 
     def _update(self, physics) -> None:
         n_wiped = int(self.wiped.sum())
@@ -208,8 +268,8 @@ class SurfaceWiping(ControlledTask):
         self._terms = {
             "wipe": WIPE_REWARD * newly,
             "complete": COMPLETION_BONUS if (newly and n_wiped == N_ELEMENTS) else 0.0,
-            "contact": CONTACT_REWARD if self.pad_in_contact() else 0.0,
-            "force": -FORCE_WEIGHT * max(0.0, self.step_force_max - PAYLOAD) / PAYLOAD,
+            "contact": CONTACT_REWARD * self._pad_contact_substeps / self.controller.n_substeps,
+            "force": -FORCE_WEIGHT * self.step_force_excess,
             "unsafe": -UNSAFE_PENALTY if unsafe else 0.0,
         }
 
@@ -238,26 +298,32 @@ class SurfaceWiping(ControlledTask):
         return r.render()
 
     def _extra_observables(self) -> dict:
+        obs = joint_observables(self._arm) if self.joint_observations else {}
         if self.observation == "image":
-            return {"image": observable.Generic(self.render_agent_image)}
+            obs["image"] = observable.Generic(self.render_agent_image)
+            return obs
 
         def stain(physics):
             pad = physics.data.geom_xpos[self._pad_id][:2]
             return (self.stain_xy - pad).ravel()
 
-        return {"stain_xy": observable.Generic(stain),
-                "stain_wiped": observable.Generic(lambda physics: self.wiped.astype(float))}
+        obs.update(stain_xy=observable.Generic(stain),
+                   stain_wiped=observable.Generic(lambda physics: self.wiped.astype(float)))
+        return obs
 
 
-def scripted_policy(env, press_depth: float = 0.015, stiffness_z: float = 100.0,
-                    stiffness_xy: float = 300.0, max_step: float = 0.03):
+def scripted_policy(env, press_depth: float = 0.015, stiffness_z: float = 200.0,
+                    stiffness_xy: float = 300.0, max_step: float = 0.03,
+                    hold_orientation: bool = True):
     """Reference solution (privileged: it reads the stain and the table height): press down with
-    a compliant z axis, then sweep the pad over the unwiped elements in stain order. ``vices``
-    only: it sets the stiffness per axis."""
+    a compliant z axis, then sweep the pad over the unwiped elements in stain order, commanding
+    the tool's rotation back to its home orientation (``hold_orientation``; see the module note
+    on the wrist limit). ``vices`` sets the stiffness per axis; the fixed ``ee_*`` spaces run the
+    same motion at their preset stiffness."""
     task = env.task
     space = task.controller.space
-    if space.name != "vices":
-        raise ValueError("the scripted wiping solution needs the 'vices' action space")
+    if space.name not in ("vices", "ee_low", "ee_medium", "ee_high"):
+        raise ValueError("the scripted wiping solution needs an end-effector action space")
     state = task.controller.read_state()
     ee = state.ee_pos_world
     remaining = np.flatnonzero(~task.wiped)
@@ -265,6 +331,14 @@ def scripted_policy(env, press_depth: float = 0.015, stiffness_z: float = 100.0,
     delta = np.zeros(3)
     delta[:2] = np.clip(target_xy - ee[:2], -max_step, max_step)
     # aim below the surface: the pad's compliance and the z stiffness set the pressing force
-    delta[2] = np.clip(task.table_height - press_depth - ee[2], -0.02, 0.05)  # descend gently
-    stiffness = np.array([stiffness_xy, stiffness_xy, stiffness_z, 150.0, 150.0, 150.0])
-    return space.encode(delta_pos=delta, stiffness=stiffness, damping_ratio=1.0)
+    # descend gently (2 cm per step at most), then press press_depth below the surface
+    delta[2] = np.clip(task.table_height - press_depth - ee[2], -max(0.02, press_depth), 0.05)
+    values = {"delta_pos": delta}
+    if hold_orientation:
+        limit = space.field("delta_ori").high
+        values["delta_ori"] = np.clip(orientation_error(task._ee_home_quat, state.ee_quat_world),
+                                      -limit, limit)
+    if space.name == "vices":
+        values.update(stiffness=np.array([stiffness_xy, stiffness_xy, stiffness_z,
+                                          150.0, 150.0, 150.0]), damping_ratio=1.0)
+    return space.encode(**values)
