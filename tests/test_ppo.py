@@ -167,3 +167,113 @@ def test_command_line_reports_bad_input_and_trains(tmp_path):
                             "--steps", "400", "--out", str(tmp_path / "t")],
                            capture_output=True, text=True)
     assert again.returncode == 2 and "--resume" in again.stderr
+
+
+# -- unbiased episode statistics (issue 11, "Statistics that do not lie") ---------------------
+EARLY_PPO = {"rollout_steps": 600, "epochs": 1, "minibatches": 1, "hidden": (4,),
+             "norm_reward": False}
+
+
+def _early_end_learner(num_envs, pattern, iterations):
+    from vicesbook.rl.ppo import PPO
+    from vicesbook.rl.workers import EnvSpec, VecEnv
+
+    cfg = PPOConfig.from_dict({**EARLY_PPO, "num_envs": num_envs,
+                               "total_steps": 600 * num_envs * iterations})
+    env = VecEnv(EnvSpec("toy_early_end", options={"pattern": pattern}), num_envs, workers=0)
+    return PPO(cfg, env, env.episode_steps), env
+
+
+def test_episode_statistics_are_unbiased_by_construction():
+    # 10 environments, early endings on a fixed cycle: exactly 30 % of the episodes at every
+    # episode index end at step 60 with success 0, so the true success is exactly 0.700
+    learner, env = _early_end_learner(10, "cyclic", 2)
+    assert env.episode_steps == 300
+    for _ in range(2):
+        row = learner.iteration()
+        assert row["charts/episodes"] == 20  # 600 // 300 = 2 per environment
+        assert row["charts/episodes_finished"] > 20  # short episodes let more finish
+        assert row["episode/success"] == pytest.approx(0.700, abs=1e-12)
+
+
+def test_episode_statistics_match_the_true_success_where_logging_all_is_biased():
+    from vicesbook.rl.ppo import unbiased_episodes
+
+    # the issue's case, random: 300-step episodes, 30 % end at step 60 with success 0
+    learner, _ = _early_end_learner(100, "random", 8)
+    logged, everything = [], []
+    for _ in range(8):
+        data, per_env = learner.collect()
+        everything += [e["success"] for eps in per_env for e in eps]
+        logged += [e["success"] for e in unbiased_episodes(per_env, 600, 300)]
+        learner.iteration_done += 1
+    logged, everything = np.array(logged), np.array(everything)
+    se = np.sqrt(0.21 / logged.size)  # 1600 episodes: 0.0115
+    assert logged.size == 1600
+    assert abs(logged.mean() - 0.700) < 3 * se
+    # what was logged before: every finished episode over-counts the short ones (~0.665)
+    assert everything.mean() < 0.685
+    assert abs(everything.mean() - 0.665) < 3 * np.sqrt(0.22 / everything.size)
+
+
+def test_iteration_row_carries_the_new_meters_when_present_and_nan_when_absent():
+    from vicesbook.rl.ppo import episode_statistics
+
+    row = episode_statistics([{"return": 1.0, "force_mean_contact": 20.0, "force_p95": 30.0,
+                               "contact_fraction": 0.5, "energy_above_gravity": 3.0,
+                               "diverged": True}, {"return": 3.0, "diverged": False}])
+    assert row["episode/return"] == 2.0 and row["episode/force_mean_contact"] == 20.0
+    assert row["episode/diverged"] == 0.5 and row["episode/contact_fraction"] == 0.5
+    assert np.isnan(row["episode/success"])
+
+
+def test_profile_goes_into_the_task_options_and_the_config(tmp_path):
+    import json
+
+    train("toy", steps=200, out=tmp_path / "p", workers=0, show_progress=False,
+          ppo_options={"num_envs": 1, "rollout_steps": 100, "minibatches": 2, "epochs": 1})
+    cfg = json.loads((tmp_path / "p" / "config.json").read_text())
+    assert cfg["env_spec"]["options"]["profile"] == "paper"  # the default, recorded explicitly
+    train("toy", steps=200, out=tmp_path / "v", workers=0, show_progress=False,
+          profile="vicesbook",
+          ppo_options={"num_envs": 1, "rollout_steps": 100, "minibatches": 2, "epochs": 1})
+    cfg = json.loads((tmp_path / "v" / "config.json").read_text())
+    assert cfg["env_spec"]["options"]["profile"] == "vicesbook"
+    with pytest.raises(ValueError, match="unknown profile 'papr'"):
+        train("toy", steps=200, out=tmp_path / "x", profile="papr", show_progress=False)
+    with pytest.raises(ValueError, match="contradicts"):
+        train("toy", steps=200, out=tmp_path / "x", profile="paper",
+              task_options={"profile": "vicesbook"}, show_progress=False)
+
+
+def test_a_deadline_stops_between_iterations_with_a_whole_checkpoint(tmp_path):
+    import time
+
+    opts = {"num_envs": 1, "rollout_steps": 100, "minibatches": 2, "epochs": 1}
+    start = time.time()
+    part = train("toy", steps=100_000, out=tmp_path / "d", workers=0, show_progress=False,
+                 ppo_options=opts, deadline=start + 3.0)
+    assert time.time() < start + 3.0  # returned before the deadline
+    assert 0 < len(part) < 1000 and not (tmp_path / "d" / "done.json").exists()
+    assert load_checkpoint(tmp_path / "d" / "checkpoint.pt")["learner"]["iteration_done"] \
+        == len(part)
+    # an iteration that cannot fit is not started at all
+    none = train("toy", steps=100_000, out=tmp_path / "d", workers=0, show_progress=False,
+                 ppo_options=opts, resume=True, deadline=time.time() + 1e-3)
+    assert len(none) == len(part)
+
+
+def test_branch_continues_a_checkpoint_with_new_task_options(tmp_path):
+    from vicesbook.experiments.train import branch
+
+    opts = {"num_envs": 1, "rollout_steps": 100, "minibatches": 2, "epochs": 1}
+    train("toy", steps=400, out=tmp_path / "a", workers=0, show_progress=False, ppo_options=opts)
+    branch(tmp_path / "a" / "checkpoint.pt", tmp_path / "b", {"energy_penalty": 0.5}, steps=700)
+    more = train("toy", steps=700, out=tmp_path / "b", workers=0, show_progress=False,
+                 ppo_options=opts, resume=True, task_options={"energy_penalty": 0.5})
+    assert list(more["iteration"]) == [5, 6, 7] and list(more["env_steps"]) == [500, 600, 700]
+    ckpt = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert ckpt["env_spec"]["options"] == {"profile": "paper", "energy_penalty": 0.5}
+    assert ckpt["branched_from"]["iteration"] == 4
+    with pytest.raises(FileExistsError):
+        branch(tmp_path / "a" / "checkpoint.pt", tmp_path / "b", {"energy_penalty": 0.5})

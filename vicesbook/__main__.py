@@ -1,4 +1,5 @@
-"""Command line: ``python -m vicesbook {train, evaluate, sweep} ...`` (``--help`` on each)."""
+"""Command line: ``python -m vicesbook {train, evaluate, sweep, campaign} ...`` (``--help`` on
+each)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--workers", type=int, default=None, help="worker processes (0: in-process)")
     t.add_argument("--task-options", type=_json, default={}, help="JSON object")
     t.add_argument("--ppo", type=_json, default={}, help="JSON object of PPOConfig overrides")
+    t.add_argument("--profile", choices=["paper", "vicesbook"], default="paper",
+                   help="controller profile (a task option; default paper)")
 
     e = sub.add_parser("evaluate", help="evaluate a checkpoint on any robot")
     e.add_argument("--checkpoint", required=True)
@@ -54,6 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--parallel", type=int, default=None, help="runs at once (local backend)")
     s.add_argument("--workers", type=int, default=None, help="env worker processes per run")
     s.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    s.add_argument("--profile", choices=["paper", "vicesbook"], default=None,
+                   help="controller profile of every run (default paper)")
+
+    from vicesbook.experiments.campaign import add_arguments as add_campaign
+    add_campaign(sub)
 
     args = parser.parse_args(argv)
     try:
@@ -61,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
             from vicesbook.experiments.train import train
             table = train(args.task, args.robot, args.action_space, args.seed, args.steps,
                           args.out, resume=args.resume, workers=args.workers,
-                          task_options=args.task_options, ppo_options=args.ppo)
+                          task_options=args.task_options, ppo_options=args.ppo,
+                          profile=args.profile)
             last = table.iloc[-1]
             print(f"trained {int(last['env_steps'])} steps: return {last['episode/return']:.2f}, "
                   f"success {last['episode/success']:.3f}; table: {args.out}/metrics.csv")
@@ -72,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
             print(table[cols].describe().loc[["mean", "std", "min", "max"]].to_string())
             if args.csv:
                 table.to_csv(args.csv, index=False)
+        elif args.command == "campaign":
+            from vicesbook.experiments.campaign import main as campaign_main
+            return campaign_main(args)
         else:
             from vicesbook.experiments.sweep import sweep_from_args
             sweep_from_args(args)

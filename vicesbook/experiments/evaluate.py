@@ -78,7 +78,9 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
                "robot": env_spec.robot, "trained_on": trained_on, "task": env_spec.task,
                "action_space": env_spec.action_space, "checkpoint": str(checkpoint),
                "code_version": version}
-        row.update(env.task.episode_summary())
+        summary = getattr(getattr(env, "task", None), "episode_summary", None) or \
+            getattr(env, "episode_summary", None)  # toy tasks have no composer task
+        row.update(summary() if summary is not None else {})
         rows.append(row)
         if frames is not None:
             from vicesbook.tasks.video import save_video

@@ -32,7 +32,7 @@ from vicesbook.experiments.provenance import code_version
 ROOT = Path(__file__).resolve().parents[2]
 FINAL_WINDOW = 5  # iterations averaged for a run's final metrics
 GRID_KEYS = ("tasks", "action_spaces", "robots", "seeds", "steps", "name", "runs_dir",
-             "backend", "parallel", "workers", "ray_address", "task_options", "ppo")
+             "backend", "parallel", "workers", "ray_address", "task_options", "ppo", "profile")
 
 
 @dataclass
@@ -49,6 +49,7 @@ class Grid:
     task_options: dict = field(default_factory=dict)
     ppo: dict = field(default_factory=dict)
     workers: int | None = None
+    profile: str = "paper"  # controller profile of every run (a task option)
 
     def runs(self) -> list[dict]:
         return [{"task": t, "action_space": a, "robot": r, "seed": s}
@@ -69,7 +70,8 @@ def run_one(grid: Grid, run: dict) -> dict:
     cmd = [sys.executable, "-m", "vicesbook", "train", "--task", run["task"], "--robot",
            run["robot"], "--action-space", run["action_space"], "--seed", str(run["seed"]),
            "--steps", str(grid.steps), "--out", str(out),
-           "--task-options", json.dumps(grid.task_options), "--ppo", json.dumps(grid.ppo)]
+           "--task-options", json.dumps(grid.task_options), "--ppo", json.dumps(grid.ppo),
+           "--profile", grid.profile]
     if grid.workers is not None:
         cmd += ["--workers", str(grid.workers)]
     if (out / "checkpoint.pt").exists():
@@ -92,12 +94,14 @@ def _summarise(grid: Grid, results: list[dict]) -> tuple[pd.DataFrame, pd.DataFr
             tail = table.tail(FINAL_WINDOW)
             row["env_steps"] = int(table["env_steps"].iloc[-1])
             for key in ("return", "success", "energy", "force_mean", "force_max",
-                        "joint_limit_hits"):
+                        "force_mean_contact", "force_p95", "contact_fraction",
+                        "energy_above_gravity", "joint_limit_hits", "diverged"):
                 if f"episode/{key}" in tail:
                     row[f"final_{key}"] = float(tail[f"episode/{key}"].mean())
         rows.append(row)
     summary = pd.DataFrame(rows)
     summary["sweep"] = grid.name
+    summary["profile"] = grid.profile
     summary["code_version"] = code_version()
     return summary, (pd.concat(curves, ignore_index=True) if curves else pd.DataFrame())
 
@@ -153,7 +157,7 @@ def sweep_from_args(args) -> pd.DataFrame:
             raise ValueError(f"unknown sweep key(s) {', '.join(unknown)} in {args.config}; "
                              f"valid: {', '.join(GRID_KEYS)}")
     for key in ("tasks", "action_spaces", "robots", "seeds", "steps", "name", "runs_dir",
-                "workers"):
+                "workers", "profile"):
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)
     backend = values.pop("backend", args.backend)

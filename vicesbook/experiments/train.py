@@ -12,12 +12,26 @@ A run directory holds:
 
 ``resume=True`` continues from ``checkpoint.pt``: iterations are pure functions of the checkpoint
 (see :mod:`vicesbook.rl.ppo`), so the resumed table equals the uninterrupted one.
+
+``deadline`` (a ``time.time()`` value) stops a run *before* it: an iteration is started only if
+its estimated duration (the slowest iteration measured in this call, else the previous rows'
+rate, else ``iteration_seconds``), with a 25 % margin, ends before the deadline; the checkpoint is
+then whole and the run resumable. A run holds ``out/.lock`` (``flock``) while it trains, so two
+processes never train the same directory at once.
+
+:func:`branch` starts a new run from another run's checkpoint with changed task options and a
+new total budget (the paper's phase 2: path following continued with the energy penalty).
+
+The controller ``profile`` (``paper`` by default, or ``vicesbook``) is a task option; it is
+always written into ``config.json`` and the checkpoint's environment spec (toy tasks ignore it).
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
@@ -29,6 +43,52 @@ from tqdm.auto import tqdm
 from vicesbook.experiments.provenance import code_version, software
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
+
+PROFILES = ("paper", "vicesbook")
+DEADLINE_MARGIN = 1.25  # an iteration is started only if 1.25 x its estimated time fits
+
+
+class RunLocked(RuntimeError):
+    """Another process is training this run directory."""
+
+
+def lock_run(out: Path):
+    """Hold ``out/.lock`` exclusively (released when the file is closed or the process dies)."""
+    f = open(out / ".lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise RunLocked(f"{out} is being trained by another process") from None
+    return f
+
+
+def run_is_locked(out: str | Path) -> bool:
+    """Whether some process holds ``out/.lock`` now."""
+    path = Path(out) / ".lock"
+    if not path.exists():
+        return False
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return False
+
+
+def resolve_task_options(task: str, task_options: dict | None, profile) -> dict:
+    """Task options with the controller profile inserted (``paper`` unless told otherwise)."""
+    options = dict(task_options or {})
+    if profile is None:
+        profile = options.get("profile", "paper")
+    elif "profile" in options and options["profile"] != profile:
+        raise ValueError(f"profile={profile!r} contradicts task option "
+                         f"profile={options['profile']!r}")
+    if isinstance(profile, str) and profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    options["profile"] = profile
+    return options
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -82,7 +142,9 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
           workers: int | None = None, task_options: dict | None = None,
           ppo_options: dict | None = None,
           progress: Callable[[dict], None] | None = None, show_progress: bool = True,
-          stop_after_iterations: int | None = None) -> pd.DataFrame:
+          stop_after_iterations: int | None = None, profile: str | None = None,
+          deadline: float | None = None, iteration_seconds: float | None = None,
+          start_method: str | None = None) -> pd.DataFrame:
     """Train PPO and return the metrics table (also in ``out/metrics.csv``).
 
     Args:
@@ -99,13 +161,17 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
         show_progress: draw a tqdm bar.
         stop_after_iterations: stop early after this many iterations *in this call* (tests of
             interruption; the run stays resumable).
+        profile: controller profile, ``paper`` (default) or ``vicesbook`` (or a
+            ``ControllerProfile``); goes into the task options as ``profile``.
+        deadline: ``time.time()`` by which this call must have returned (see the module
+            docstring); None: no deadline.
+        iteration_seconds: estimated duration of one iteration, used against ``deadline`` until
+            one has been measured.
+        start_method: how worker processes start (see :mod:`vicesbook.rl.workers`).
     """
     if steps < 1:
         raise ValueError(f"steps must be a positive number of environment steps, got {steps}")
-    spec = EnvSpec(task, robot, action_space, dict(task_options or {}))
-    if task != "toy":
-        from vicesbook.tasks import make  # validates names with a clear error, cheaply
-        make(task, robot, action_space, seed=0, **spec.options).close()
+    spec = EnvSpec(task, robot, action_space, resolve_task_options(task, task_options, profile))
     config = PPOConfig.from_dict({"seed": seed, "total_steps": steps, **(ppo_options or {})})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -119,42 +185,102 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
     elif not resume and ckpt_path.exists():
         raise FileExistsError(f"{out} already holds a run; pass resume=True (--resume) to continue "
                               f"it or choose another output folder")
-    meta = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
-            "code_version": code_version(), "software": software()}
-    atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2).encode())
-
-    torch.set_num_threads(config.torch_threads)
-    env = VecEnv(spec, config.num_envs, workers)
+    lock = lock_run(out)
     try:
+        return _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progress,
+                             stop_after_iterations, deadline, iteration_seconds, start_method)
+    finally:
+        lock.close()
+
+
+def _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progress,
+                  stop_after_iterations, deadline, iteration_seconds, start_method):
+    task, robot, action_space, seed = spec.task, spec.robot, spec.action_space, config.seed
+    ckpt_path, metrics_path = out / "checkpoint.pt", out / "metrics.csv"
+    torch.set_num_threads(config.torch_threads)
+    # the environments are built first (in the workers, if any: the parent must not render
+    # before they fork); bad task names or options raise ValueError here
+    env = VecEnv(spec, config.num_envs, workers, start_method=start_method)
+    try:
+        meta = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
+                "code_version": code_version(), "software": software()}
+        if ckpt is not None and "branched_from" in ckpt:
+            meta["branched_from"] = ckpt["branched_from"]
+        atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2, default=str).encode())
         learner = PPO(config, env, env.episode_steps)
         if ckpt is not None:
             learner.load_state_dict(ckpt["learner"])
         bar = tqdm(total=learner.iterations * learner.batch, initial=learner.iteration_done *
                    learner.batch, unit="step", desc=f"{task}/{robot}/{action_space}/s{seed}",
                    disable=not show_progress)
-        done_now = 0
+        done_now, slowest = 0, None
+        if rows and rows[-1].get("charts/fps"):  # a measured rate beats the caller's estimate
+            iteration_seconds = learner.batch / float(rows[-1]["charts/fps"])
         while learner.iteration_done < learner.iterations:
+            estimate = slowest if slowest is not None else iteration_seconds
+            if deadline is not None and time.time() + DEADLINE_MARGIN * (estimate or 0.0) \
+                    > deadline:
+                break
+            started = time.time()
             row = learner.iteration()
             row.update({"task": task, "robot": robot, "action_space": action_space, "seed": seed})
             rows.append(row)
-            atomic_torch_save({"env_spec": spec.to_dict(), "ppo_config": asdict(config),
-                               "learner": learner.state_dict(), "rows": rows,
-                               "obs_dim": env.obs_dim, "act_dim": env.act_dim,
-                               "image_shape": env.image_shape, "code_version": meta["code_version"]},
-                              ckpt_path)
+            state = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
+                     "learner": learner.state_dict(), "rows": rows, "obs_dim": env.obs_dim,
+                     "act_dim": env.act_dim, "image_shape": env.image_shape,
+                     "code_version": meta["code_version"]}
+            if "branched_from" in meta:
+                state["branched_from"] = meta["branched_from"]
+            atomic_torch_save(state, ckpt_path)
             atomic_write_bytes(metrics_path, pd.DataFrame(rows).to_csv(index=False).encode())
             bar.update(learner.batch)
-            bar.set_postfix(ret=f"{row['episode/return']:.1f}", succ=f"{row['episode/success']:.2f}")
+            bar.set_postfix(ret=f"{row['episode/return']:.1f}",
+                            succ=f"{row['episode/success']:.2f}")
             if progress is not None:
                 progress(row)
             done_now += 1
+            took = time.time() - started
+            slowest = took if slowest is None else max(slowest, took)
             if stop_after_iterations is not None and done_now >= stop_after_iterations:
                 break
         bar.close()
         if learner.iteration_done >= learner.iterations:
             atomic_write_bytes(out / "done.json", json.dumps(
-                {"iterations": learner.iteration_done, "env_steps": rows[-1]["env_steps"],
+                {"iterations": learner.iteration_done,
+                 "env_steps": learner.iteration_done * learner.batch,
                  "code_version": meta["code_version"]}).encode())
     finally:
         env.close()
     return pd.DataFrame(rows)
+
+
+def branch(source: str | Path, out: str | Path, task_options: dict | None = None,
+           steps: int | None = None) -> Path:
+    """Start run ``out`` from the checkpoint ``source`` with updated task options and a new total
+    budget ``steps`` (env steps, counted from the source run's start); returns its checkpoint.
+
+    The learner state (weights, optimiser, normalisers, iteration count, random generator) is
+    kept; the metrics table of the new run starts empty (its iterations continue the source's
+    numbering and env steps). The new run is then trained with ``train(..., resume=True)`` and
+    the same ``task_options`` and ``steps``. ``out/checkpoint.pt`` records ``branched_from``
+    (source path, iteration, env steps, code version). Refuses to overwrite an existing run.
+    """
+    source, out = Path(source), Path(out)
+    ckpt = load_checkpoint(source)
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / "checkpoint.pt"
+    if target.exists():
+        raise FileExistsError(f"{out} already holds a run; train it with resume=True")
+    spec = dict(ckpt["env_spec"])
+    spec["options"] = {**spec["options"], **(task_options or {})}
+    cfg = dict(ckpt["ppo_config"])
+    done = ckpt["learner"]["iteration_done"]
+    rows = ckpt["rows"]
+    if steps is not None:
+        cfg["total_steps"] = int(steps)
+    ckpt = {**ckpt, "env_spec": spec, "ppo_config": cfg, "rows": [],
+            "branched_from": {"checkpoint": str(source), "iteration": done,
+                              "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+                              "code_version": ckpt.get("code_version")}}
+    atomic_torch_save(ckpt, target)
+    return target

@@ -13,6 +13,14 @@ the checkpoint before it, so ``resume`` is exact and a run is bit-identical for 
 and environment count, whatever the number of worker processes. Choose ``rollout_steps`` as a
 multiple of the episode length so that no episode is cut (cut ones are bootstrapped as
 truncations).
+
+Episode statistics are an unbiased sample: of each environment's episodes in an iteration only
+the first ``rollout_steps // episode_steps`` are logged (see :func:`unbiased_episodes`). Every
+episode lasts at most ``episode_steps``, so these always finish inside the window, whatever their
+lengths; logging every episode that happens to finish would over-count short (early-terminated)
+episodes, because the one cut off at the window's end is more often a long one (issue 11: with
+300-step episodes of which 30 % end at step 60 with success 0, the true success 0.700 is logged
+as ~0.665). With ``rollout_steps < episode_steps`` no episode is logged (NaN statistics).
 """
 
 from __future__ import annotations
@@ -95,6 +103,28 @@ class PPOConfig:
         if "hidden" in values:
             values["hidden"] = tuple(values["hidden"])
         return cls(**values)
+
+
+EPISODE_KEYS = ("return", "length", "success", "energy", "force_mean", "force_max",
+                "force_mean_contact", "force_p95", "contact_fraction", "energy_above_gravity",
+                "joint_limit_hits", "collisions", "diverged")
+
+
+def unbiased_episodes(per_env: list[list[dict]], rollout_steps: int,
+                      episode_steps: int) -> list[dict]:
+    """The first ``rollout_steps // episode_steps`` finished episodes of every environment, in
+    environment order: a sample whose composition does not depend on episode lengths."""
+    k = rollout_steps // max(int(episode_steps), 1)
+    return [e for episodes in per_env for e in episodes[:k]]
+
+
+def episode_statistics(episodes: list[dict]) -> dict:
+    """Mean of every known episode meter over ``episodes`` (NaN when absent)."""
+    row = {}
+    for key in EPISODE_KEYS:
+        vals = [float(e[key]) for e in episodes if key in e and e[key] is not None]
+        row[f"episode/{key}"] = float(np.mean(vals)) if vals else float("nan")
+    return row
 
 
 class RunningMeanStd:
@@ -246,6 +276,7 @@ class PPO:
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=config.lr, eps=1e-5)
         self.obs_rms = RunningMeanStd((vec_env.obs_dim,))
         self.ret_rms = RunningMeanStd(())
+        self.episode_steps = int(episode_steps)
         self.rollout_steps = config.rollout_steps or 5 * episode_steps
         self.batch = self.rollout_steps * config.num_envs
         self.iterations = max(1, math.ceil(config.total_steps / self.batch))
@@ -281,7 +312,8 @@ class PPO:
         return self.agent(torch.as_tensor(self.normalize(obs), dtype=torch.float32), img)[2].numpy()
 
     # -- one iteration -------------------------------------------------------------------------
-    def collect(self) -> tuple[dict, list[dict]]:
+    def collect(self) -> tuple[dict, list[list[dict]]]:
+        """One rollout: the batch, and every finished episode's summary per environment."""
         cfg, env, T, N = self.config, self.env, self.rollout_steps, self.config.num_envs
         seeds = [int(np.random.SeedSequence([cfg.seed, self.iteration_done, i]).generate_state(1)[0])
                  for i in range(N)]
@@ -289,7 +321,7 @@ class PPO:
         buf = {k: [] for k in ("obs", "raw_obs", "image", "action", "logp", "value", "reward",
                                "ret", "next_value", "term", "end")}
         ret = np.zeros(N)
-        episodes: list[dict] = []
+        episodes: list[list[dict]] = [[] for _ in range(N)]
         for _ in range(T):
             norm_obs = self.normalize(obs)  # the stats stay fixed during a rollout
             action, logp, value = self._act(norm_obs, image)
@@ -309,7 +341,9 @@ class PPO:
                              ("value", value), ("reward", reward), ("next_value", next_value),
                              ("term", term), ("end", end)):
                 buf[key].append(val)
-            episodes += [i for i in infos if i is not None]
+            for i, info in enumerate(infos):
+                if info is not None:
+                    episodes[i].append(info)
             obs, image = nxt_obs, nxt_image
         data = {k: (np.stack(v) if v[0] is not None else None) for k, v in buf.items()}
         following = np.concatenate((data["value"][1:], self.value(obs, image)[None]), axis=0)
@@ -361,7 +395,8 @@ class PPO:
     def iteration(self) -> dict:
         """Collect one rollout, update, and return the iteration's metrics row."""
         t0 = time.perf_counter()
-        data, episodes = self.collect()
+        data, per_env = self.collect()
+        episodes = unbiased_episodes(per_env, self.rollout_steps, self.episode_steps)
         t1 = time.perf_counter()
         row = self.update(data)
         t2 = time.perf_counter()
@@ -369,11 +404,9 @@ class PPO:
         row.update({"iteration": self.iteration_done, "env_steps": self.iteration_done * self.batch,
                     "charts/fps": self.batch / (t2 - t0),
                     "charts/rollout_fps": self.batch / (t1 - t0),
-                    "charts/episodes": len(episodes)})
-        for key in ("return", "length", "success", "energy", "force_mean", "force_max",
-                    "joint_limit_hits", "collisions", "diverged"):
-            vals = [e[key] for e in episodes if key in e]
-            row[f"episode/{key}"] = float(np.mean(vals)) if vals else float("nan")
+                    "charts/episodes": len(episodes),
+                    "charts/episodes_finished": sum(len(e) for e in per_env)})
+        row.update(episode_statistics(episodes))
         return row
 
     # -- checkpoints ---------------------------------------------------------------------------

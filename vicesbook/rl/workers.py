@@ -8,12 +8,29 @@ and the episode's summary (return, length and the task's meters).
 
 With ``workers=0`` everything runs in the calling process (tests, notebooks). Results do not
 depend on the number of workers: each environment is stepped in the same order either way.
+
+Worker processes and rendering. A process forked after its parent opened an EGL/OpenGL
+context (the wiping task renders its 48x48 camera image at construction and at every reset)
+inherits the driver's state without its threads and hangs in its own first render (issue 11:
+both workers in ``futex`` waits for 500 s). So:
+
+* with workers, the parent builds *no* environment: the workers start first, and worker 0
+  reports the shapes (``obs_dim``, ``act_dim``, ``image_shape``, ``episode_steps``) read from
+  ``observation_spec()`` / ``action_spec()`` of its own environment, without a reset;
+* the start method is ``fork`` (fast, needs no ``__main__`` guard) unless the parent already
+  holds rendering state (driver threads such as Mesa's ``llvmpipe-N``, e.g. a notebook that
+  rendered a video), in which case it is ``forkserver`` (fresh processes; a script must then
+  guard its training under ``if __name__ == "__main__":``). ``VICESBOOK_START_METHOD`` (or the
+  ``start_method`` argument) forces ``fork``, ``forkserver`` or ``spawn``;
+* the learner never blocks forever on a dead worker: it polls, and a worker that died or
+  failed to build its environments is reported with its error.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import traceback
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -29,9 +46,10 @@ class EnvSpec:
     options: dict = field(default_factory=dict)
 
     def make(self, seed: int = 0):
-        if self.task == "toy":
-            from vicesbook.rl.toy import PointMass
-            return PointMass(seed=seed, **self.options)
+        from vicesbook.rl.toy import TOYS
+        if self.task in TOYS:  # toy tasks have no controller: the profile does not apply
+            options = {k: v for k, v in self.options.items() if k != "profile"}
+            return TOYS[self.task](seed=seed, **options)
         from vicesbook.tasks import make
         return make(self.task, self.robot, self.action_space, seed=seed, **self.options)
 
@@ -43,6 +61,50 @@ def flatten(observation: dict) -> tuple[np.ndarray, np.ndarray | None]:
     keys = sorted(k for k in observation if k != "image")
     vec = np.concatenate([np.asarray(observation[k], dtype=np.float64).ravel() for k in keys])
     return vec, observation.get("image")
+
+
+def describe(env) -> dict:
+    """Shapes of an environment's flattened observation and action, from its specs (no reset,
+    hence no render): ``obs_dim``, ``act_dim``, ``image_shape`` (None without an image) and
+    ``episode_steps``."""
+    spec = env.observation_spec()
+    obs_dim = sum(int(np.prod(s.shape)) for k, s in spec.items() if k != "image")
+    image = spec.get("image")
+    return {"obs_dim": obs_dim, "act_dim": int(env.action_spec().shape[0]),
+            "image_shape": tuple(int(n) for n in image.shape) if image is not None else None,
+            "episode_steps": _episode_steps(env)}
+
+
+RENDER_THREAD_PREFIXES = ("llvmpipe", "gallium", "EGL", "egl", "nvidia")
+
+
+def parent_holds_render_state() -> bool:
+    """Whether this process runs GL driver threads (Mesa's ``llvmpipe-N`` after a render, ...):
+    then a forked child that renders would hang."""
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return False
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+        except OSError:
+            continue
+        if name.startswith(RENDER_THREAD_PREFIXES):
+            return True
+    return False
+
+
+def choose_start_method(start_method: str | None = None) -> str:
+    """``start_method`` if given, else ``$VICESBOOK_START_METHOD``, else ``fork`` unless the
+    parent holds rendering state (then ``forkserver``)."""
+    method = start_method or os.environ.get("VICESBOOK_START_METHOD") or None
+    if method is None:
+        method = "forkserver" if parent_holds_render_state() else "fork"
+    if method not in ("fork", "forkserver", "spawn"):
+        raise ValueError(f"unknown start method {method!r}; choose one of fork, forkserver, spawn")
+    return method
 
 
 class _Runner:
@@ -72,7 +134,8 @@ class _Runner:
             if ts.last():
                 term = ts.discount == 0.0
                 info = {"return": float(self.returns[i]), "length": int(self.lengths[i])}
-                summary = getattr(getattr(env, "task", None), "episode_summary", None)
+                summary = getattr(getattr(env, "task", None), "episode_summary", None) or \
+                    getattr(env, "episode_summary", None)
                 if summary is not None:
                     info.update(summary())
                 self.returns[i], self.lengths[i] = 0.0, 0
@@ -92,7 +155,13 @@ class _Runner:
 def _worker(conn, spec: EnvSpec, indices: list[int]) -> None:
     import os
     os.environ.setdefault("MUJOCO_GL", "egl")
-    runner = _Runner(spec, indices)
+    try:
+        runner = _Runner(spec, indices)
+        conn.send(("ok", describe(runner.envs[0])))
+    except Exception as e:  # e.g. an unknown task or option: the learner re-raises it
+        conn.send(("error", _error(e)))
+        conn.close()
+        return
     while True:
         cmd, arg = conn.recv()
         if cmd == "close":
@@ -102,38 +171,96 @@ def _worker(conn, spec: EnvSpec, indices: list[int]) -> None:
         try:
             conn.send(("ok", getattr(runner, cmd)(arg)))
         except Exception as e:  # report, do not hang the learner
-            conn.send(("error", repr(e)))
+            conn.send(("error", _error(e)))
+
+
+def _error(e: Exception) -> dict:
+    return {"type": type(e).__name__, "message": str(e), "repr": repr(e),
+            "traceback": traceback.format_exc()}
+
+
+def _raise_worker_error(err: dict, what: str):
+    if err["type"] in ("ValueError", "TypeError", "FileNotFoundError"):
+        # bad names or options: the same error (and message) as in-process
+        raise {"TypeError": ValueError, "ValueError": ValueError,
+               "FileNotFoundError": FileNotFoundError}[err["type"]](err["message"])
+    raise RuntimeError(f"environment worker failed in {what}: {err['repr']}\n"
+                       f"{err['traceback']}")
 
 
 class VecEnv:
     """``num_envs`` environments over ``workers`` processes (0: in-process)."""
 
-    def __init__(self, spec: EnvSpec, num_envs: int, workers: int | None = None) -> None:
+    def __init__(self, spec: EnvSpec, num_envs: int, workers: int | None = None,
+                 start_method: str | None = None, start_timeout: float = 600.0) -> None:
         self.spec, self.num_envs = spec, num_envs
         workers = min(num_envs, len(os.sched_getaffinity(0))) if workers is None else workers
         self.workers = workers
-        probe = spec.make(seed=0)
-        vec, img = flatten(probe.reset().observation)
-        self.obs_dim, self.act_dim = vec.size, probe.action_spec().shape[0]
-        self.image_shape = tuple(img.shape) if img is not None else None
-        self.episode_steps = _episode_steps(probe)
-        probe.close()
+        self.start_method = None
         if workers == 0:
             self._local = _Runner(spec, list(range(num_envs)))
             self._groups = [list(range(num_envs))]
+            self._set_shapes(describe(self._local.envs[0]))
             return
         self._local = None
         self._groups = [list(g) for g in np.array_split(np.arange(num_envs), workers)]
-        # fork: fast, and works from scripts and notebooks alike (spawn would need a
-        # ``__main__`` guard); workers never touch torch, so forking a torch process is safe
-        ctx = mp.get_context("fork")
+        # the workers start before the parent builds any environment (see the module docstring)
+        self.start_method = choose_start_method(start_method)
+        ctx = mp.get_context(self.start_method)
         self._conns, self._procs = [], []
-        for group in self._groups:
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, spec, group), daemon=True)
-            proc.start()
-            self._conns.append(parent)
-            self._procs.append(proc)
+        try:
+            for group in self._groups:
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_worker, args=(child, spec, group), daemon=True)
+                proc.start()
+                child.close()  # our copy: a dead worker then reads as EOF, not as silence
+                self._conns.append(parent)
+                self._procs.append(proc)
+            infos = [self._recv(k, "start", start_timeout) for k in range(len(self._conns))]
+        except BaseException:
+            self._terminate()
+            raise
+        self._set_shapes(infos[0])
+
+    def _set_shapes(self, info: dict) -> None:
+        self.obs_dim, self.act_dim = info["obs_dim"], info["act_dim"]
+        self.image_shape = tuple(info["image_shape"]) if info["image_shape"] else None
+        self.episode_steps = info["episode_steps"]
+
+    def _recv(self, k: int, what: str, timeout: float | None = None):
+        """Worker k's answer; raises (never hangs) if it died, failed or exceeded ``timeout``."""
+        conn, proc = self._conns[k], self._procs[k]
+        waited = 0.0
+        while not conn.poll(1.0):
+            waited += 1.0
+            if not proc.is_alive():
+                raise RuntimeError(f"environment worker {k} died (exit code {proc.exitcode}) "
+                                   f"in {what}")
+            if timeout is not None and waited >= timeout:
+                raise RuntimeError(f"environment worker {k} gave no answer in {timeout:.0f} s "
+                                   f"({what}; start method {self.start_method})")
+        try:
+            status, value = conn.recv()
+        except EOFError:
+            hint = ""
+            if self.start_method != "fork":
+                hint = (f"; with the {self.start_method!r} start method (chosen because this "
+                        f"process already rendered) a script must start training under "
+                        f"`if __name__ == '__main__':`, or set VICESBOOK_START_METHOD=fork if "
+                        f"no environment renders")
+            raise RuntimeError(f"environment worker {k} closed its pipe in {what} (exit code "
+                               f"{proc.exitcode}){hint}") from None
+        if status != "ok":
+            self._terminate()
+            _raise_worker_error(value, what)
+        return value
+
+    def _terminate(self) -> None:
+        for proc in getattr(self, "_procs", []):
+            if proc.is_alive():
+                proc.terminate()
+        for proc in getattr(self, "_procs", []):
+            proc.join(timeout=5)
 
     def _call(self, cmd: str, per_env: list):
         if self._local is not None:
@@ -142,11 +269,8 @@ class VecEnv:
             for conn, group in zip(self._conns, self._groups):
                 conn.send((cmd, [per_env[i] for i in group]))
             results = []
-            for conn in self._conns:
-                status, value = conn.recv()
-                if status != "ok":
-                    raise RuntimeError(f"environment worker failed in {cmd}: {value}")
-                results += value
+            for k in range(len(self._conns)):
+                results += self._recv(k, cmd)
         return results
 
     def reset(self, seeds: list[int]):
@@ -173,6 +297,7 @@ class VecEnv:
                 pass
         for proc in self._procs:
             proc.join(timeout=5)
+        self._terminate()
 
 
 def _episode_steps(env) -> int:

@@ -1,0 +1,234 @@
+"""The campaign: round-robin order, budgeted runs that stop cleanly and resume exactly, failures
+recorded without stopping the others, phase 2 from phase-1 checkpoints, tables, verdicts."""
+
+import json
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vicesbook.experiments.campaign import (PLAN_PATH, bootstrap_ci, evaluate_condition,
+                                            findings, load_plan, regenerate_tables, run_campaign,
+                                            status_table, work_items)
+from vicesbook.experiments.train import load_checkpoint, train
+
+WALL_CLOCK = ["charts/fps", "charts/rollout_fps"]
+PPO = 'num_envs = 1\nrollout_steps = 100\nepochs = 1\nminibatches = 2\nnorm_reward = false\n'
+
+
+def _plan(tmp_path, body: str, seeds="[0, 1]"):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    path = tmp_path / "plan.toml"
+    path.write_text(f"""
+name = "test"
+runs_dir = "runs"
+[defaults]
+robot = "panda"
+seeds = {seeds}
+workers = 0
+[ppo]
+{PPO}
+[estimates]
+samples_per_second = {{ toy = 3000, toy_early_end = 3000 }}
+startup_seconds = 2
+[findings]
+min_seeds = 1
+bootstrap_samples = 1000
+{body}
+""")
+    return load_plan(path)
+
+
+def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
+    plan = load_plan(PLAN_PATH)
+    items = work_items(plan)
+    trains = [it for it in items if it.kind != "eval"]
+    assert len([t for t in trains if t.phase == "phase1"]) == 72
+    assert len([t for t in trains if t.phase == "ablation"]) == 6
+    assert len([t for t in trains if t.phase == "phase2"]) == 24
+    seeds = [t.seed for t in trains]
+    assert seeds == sorted(seeds)  # all of seed 0, then seed 1, then seed 2
+    first = [t for t in trains if t.seed == 0]
+    assert [t.phase for t in first] == ["phase1"] * 24 + ["ablation"] * 2 + ["phase2"] * 8
+    assert {(t.task, t.action_space) for t in first[:24]} == {
+        (task, space) for task in plan.data["phase1"]["tasks"]
+        for space in plan.data["phase1"]["action_spaces"]}
+    k = items.index(first[0])
+    assert [(it.kind, it.robot) for it in items[k:k + 3]] == [("train", "panda"),
+                                                              ("eval", "panda"),
+                                                              ("eval", "sawyer")]
+    wiping = next(t for t in first if t.task == "wiping")
+    assert wiping.task_options == {"observation": "image"} and wiping.profile == "paper"
+    abl = next(t for t in first if t.phase == "ablation")
+    assert abl.profile == "vicesbook" and abl.action_space == "vices"
+    p2 = next(t for t in first if t.phase == "phase2")
+    assert p2.kind == "continue" and p2.steps == 1_500_000
+    assert p2.task_options["energy_penalty"] == plan.data["phase2"]["energy_penalty"]
+
+
+def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
+    plan = load_plan(PLAN_PATH, root=tmp_path)
+    claims, values = findings(plan)
+    assert list(claims["claim"]) == list(range(1, 11))
+    assert set(claims["verdict"]) == {"insufficient data"}
+    status = status_table(plan)
+    assert set(status["state"]) == {"pending", "blocked"}
+
+
+def test_bootstrap_ci_on_constructed_numbers():
+    mean, lo, hi, n = bootstrap_ci([0.9, 1.0, 0.95])
+    assert (mean, n) == (pytest.approx(0.95), 3)
+    # with 3 seeds the 95 % percentile interval spans exactly the smallest to the largest seed
+    assert (lo, hi) == (0.9, 1.0)
+    assert bootstrap_ci([0.4]) == (0.4, 0.4, 0.4, 1)
+    assert np.isnan(bootstrap_ci([])[0]) and bootstrap_ci([float("nan")])[3] == 0
+    many = np.random.default_rng(1).normal(10.0, 1.0, 400)
+    _, lo, hi, _ = bootstrap_ci(many)
+    assert lo < 10.0 < hi and hi - lo == pytest.approx(2 * 1.96 / 20, rel=0.15)
+
+
+def test_verdict_rules_on_constructed_per_seed_values():
+    def summ(values):
+        m, lo, hi, n = bootstrap_ci(values)
+        return {"mean": m, "ci_low": lo, "ci_high": hi, "n": n}
+
+    s = {"vices": summ([0.97, 1.0, 0.99]), "ee_low": summ([0.2, 0.1, 0.5]),
+         "ee_medium": summ([0.99, 0.9, 1.0]), "short": summ([1.0, 1.0])}
+    above = {"kind": "above", "statistic": "eval_success", "bound": "ci_low", "value": 0.95}
+    assert evaluate_condition({**above, "spaces": ["vices"]}, s, 3)[0] is True
+    ok, why = evaluate_condition({**above, "spaces": ["vices", "ee_medium"]}, s, 3)
+    assert ok is False and "ee_medium" in why  # one seed at 0.9
+    assert evaluate_condition({**above, "spaces": ["short"]}, s, 3)[0] is None  # n = 2 < 3
+    assert evaluate_condition({**above, "spaces": ["missing"]}, s, 3)[0] is None
+    below = {"kind": "below", "statistic": "eval_success", "bound": "ci_high", "value": 0.95}
+    assert evaluate_condition({**below, "spaces": ["ee_low"]}, s, 3)[0] is True
+    best = {"kind": "best", "statistic": "eval_success", "direction": "max", "space": "vices",
+            "among": ["vices", "ee_low", "ee_medium"]}
+    assert evaluate_condition(best, s, 3)[0] is True
+    assert evaluate_condition({**best, "space": "ee_medium"}, s, 3)[0] is False
+    assert evaluate_condition({**best, "direction": "min", "space": "ee_low"}, s, 3)[0] is True
+    assert evaluate_condition({**best, "among": ["vices", "short"]}, s, 3)[0] is None
+    # excluded spaces (phase 2: never learned) leave the comparison
+    assert evaluate_condition({**best, "space": "ee_medium"}, s, 3, {"vices"})[0] is True
+
+
+TOY_BODY = """
+[phase1]
+tasks = ["toy"]
+action_spaces = ["vices"]
+steps = {steps}
+profile = "paper"
+[transfer]
+robots = ["panda"]
+episodes = 2
+phases = ["phase1"]
+"""
+
+
+def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_path):
+    steps = 60_000  # 600 iterations of 100 steps: more than the first budget allows
+    plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
+    start = time.time()
+    run_campaign(hours=9 / 3600, plan=plan, verbose=False)
+    assert time.time() - start < 9 + 15  # the budget, plus regenerating the tables
+    run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
+    assert not (run_dir / "done.json").exists() and (run_dir / "checkpoint.pt").exists()
+    assert not list(run_dir.glob("*.tmp"))  # nothing half-written
+    part = pd.read_csv(run_dir / "metrics.csv")
+    assert 0 < len(part) < 600
+    assert load_checkpoint(run_dir / "checkpoint.pt")["learner"]["iteration_done"] == len(part)
+    assert status_table(plan).set_index("item").loc["phase1/toy/vices/s0", "state"] == "partial"
+    run_campaign(hours=0.1, plan=plan, verbose=False)
+    assert (run_dir / "done.json").exists() and (run_dir / "eval_panda.csv").exists()
+    resumed = pd.read_csv(run_dir / "metrics.csv")
+    full = train("toy", steps=steps, out=tmp_path / "full", workers=0, show_progress=False,
+                 ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1,
+                              "minibatches": 2, "norm_reward": False})
+    full = pd.read_csv(tmp_path / "full" / "metrics.csv")
+    pd.testing.assert_frame_equal(resumed.drop(columns=WALL_CLOCK),
+                                  full.drop(columns=WALL_CLOCK))
+    curves = pd.read_csv(plan.root / "curves.csv")
+    assert len(curves) == 600 and {"code_version", "plan_digest", "run"} <= set(curves.columns)
+
+
+def test_a_failing_run_is_recorded_others_complete_phase2_and_tables(tmp_path):
+    plan = _plan(tmp_path, """
+[phase1]
+tasks = ["toy_early_end", "toy"]
+action_spaces = ["vices"]
+steps = 400
+profile = "paper"
+task_options = { toy_early_end = { p_early = 0.0, horizon = 20 }, toy = { bogus = 1 } }
+[phase2]
+from = "phase1"
+tasks = ["toy_early_end"]
+action_spaces = ["vices"]
+steps = 200
+energy_penalty = 0.25
+eligible_min_full_episodes = 0.5
+[transfer]
+robots = ["panda", "sawyer"]
+episodes = 2
+seed = 10000
+phases = ["phase1", "phase2"]
+[[claims]]
+id = 1
+task = "toy_early_end"
+phase = "phase1"
+statement = "toy: vices succeeds"
+statistic = "eval_success"
+unit = "fraction"
+rule = "reproduced if ci_low >= 0.9"
+[[claims.conditions]]
+kind = "above"
+statistic = "eval_success"
+bound = "ci_low"
+value = 0.9
+spaces = ["vices"]
+[[claims]]
+id = 2
+task = "toy_early_end"
+phase = "phase2"
+statement = "toy: phase 2 keeps success"
+statistic = "success_change"
+unit = "fraction"
+rule = "reproduced if ci_low >= 0"
+[[claims.conditions]]
+kind = "above"
+statistic = "success_change"
+bound = "ci_low"
+value = 0.0
+spaces = ["vices"]
+""", seeds="[0]")
+    status = run_campaign(hours=0.2, plan=plan, verbose=False).set_index("item")
+    assert status.loc["phase1/toy/vices/s0", "state"] == "failed"
+    assert "bogus" in status.loc["phase1/toy/vices/s0", "note"]
+    failed = json.loads((plan.runs_dir / "phase1/toy/vices/s0/failed.json").read_text())
+    assert "bogus" in failed["error"]
+    for item in ("phase1/toy_early_end/vices/s0", "phase2/toy_early_end/vices/s0",
+                 "eval:phase1/toy_early_end/vices/s0:panda",
+                 "eval:phase2/toy_early_end/vices/s0:sawyer"):
+        assert status.loc[item, "state"] == "done", item
+    assert status.loc["eval:phase1/toy/vices/s0:panda", "state"] == "blocked"
+    p2 = load_checkpoint(plan.runs_dir / "phase2/toy_early_end/vices/s0/checkpoint.pt")
+    assert p2["env_spec"]["options"]["energy_penalty"] == 0.25
+    assert p2["branched_from"]["iteration"] == 4  # 400 steps at a batch of 100
+    assert p2["learner"]["iteration_done"] == 6
+    runs = pd.read_csv(plan.root / "runs.csv").set_index("run")
+    assert runs.loc["phase2/toy_early_end/vices/s0", "env_steps"] == 200
+    assert runs.loc["phase1/toy/vices/s0", "state"] == "failed"
+    evals = pd.read_csv(plan.root / "evaluations.csv")
+    assert len(evals) == 8 and {"phase", "robot", "checkpoint", "code_version"} <= set(evals)
+    claims = pd.read_csv(plan.root / "findings.csv").set_index("claim")
+    assert claims.loc[1, "verdict"] == "reproduced"  # every episode succeeds (p_early = 0)
+    assert claims.loc[2, "verdict"] == "reproduced"
+    assert "vices: 1 [1, 1] n=1" in claims.loc[1, "values"]
+    # regenerating from the run directories gives the same tables
+    before = {n: pd.read_csv(plan.root / f"{n}.csv") for n in ("runs", "findings")}
+    regenerate_tables(plan)
+    for name, table in before.items():
+        pd.testing.assert_frame_equal(table, pd.read_csv(plan.root / f"{name}.csv"))
+    # a second run has nothing left to do but the failed item, which it leaves alone
+    again = run_campaign(hours=0.05, plan=plan, verbose=False)
+    assert (again["state"] == status.reset_index()["state"]).all()
