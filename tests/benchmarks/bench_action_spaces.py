@@ -1,10 +1,12 @@
 """Env-step cost (25 substeps at 2 ms) of every action space on the Panda in free space, beside raw
 ``mj_step`` x25 on the same model, in the same run, on one core.
 
-    python tests/benchmarks/bench_action_spaces.py [--steps 400] [--repeats 5]
+    python tests/benchmarks/bench_action_spaces.py [--steps 400] [--repeats 5] [--profile paper]
 
-Prints env steps/s and the ratio to raw physics; writes data/benchmarks/action_spaces.csv with the
-config and code version. Target for ``vices``: >= 560 env steps/s (8x robosuite's measured 70).
+Prints env steps/s and the ratio to raw physics for both backends (``numpy`` reference laws,
+``compiled`` numba end-effector law), measured interleaved in one run; writes
+data/benchmarks/action_spaces.csv with the config and code version. Target for ``vices``:
+>= 560 env steps/s (8x robosuite's measured 70).
 """
 
 from __future__ import annotations
@@ -48,27 +50,37 @@ def main() -> None:
     parser.add_argument("--robot", default="panda")
     parser.add_argument("--steps", type=int, default=400, help="env steps per measurement")
     parser.add_argument("--repeats", type=int, default=5, help="measurements; the median is kept")
+    parser.add_argument("--profile", default="paper", choices=["paper", "vicesbook"])
+    parser.add_argument("--backends", nargs="+", default=["numpy", "compiled"])
     parser.add_argument("--out", default=str(ROOT / "data" / "benchmarks" / "action_spaces.csv"))
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     rows = []
     for name in ACTION_SPACES:
-        env_t, raw_t = [], []
-        for _ in range(args.repeats):  # interleave so machine noise hits both alike
-            c = free_space_controller(args.robot, name)
-            env_t.append(time_env(c, args.steps, rng))
+        times = {b: [] for b in args.backends}
+        raw_t = []
+        for _ in range(args.repeats):  # interleave so machine noise hits all alike
+            for backend in args.backends:
+                c = free_space_controller(args.robot, name, profile=args.profile, backend=backend)
+                c.step(c.space.zero_action())  # the compiled kernel's first call loads it
+                times[backend].append(time_env(c, args.steps, rng))
             c = free_space_controller(args.robot, name)
             raw_t.append(time_raw(c, args.steps))
-        env_s, raw_s = float(np.median(env_t)), float(np.median(raw_t))
-        rows.append({"action_space": name, "robot": args.robot,
-                     "env_steps_per_s": 1 / env_s, "raw_mj_step25_per_s": 1 / raw_s,
-                     "env_over_raw_cost": env_s / raw_s, "vs_robosuite_70": (1 / env_s) / 70.0})
+        raw_s = float(np.median(raw_t))
+        for backend in args.backends:
+            env_s = float(np.median(times[backend]))
+            rows.append({"action_space": name, "backend": backend, "profile": args.profile,
+                         "robot": args.robot, "env_steps_per_s": 1 / env_s,
+                         "raw_mj_step25_per_s": 1 / raw_s, "env_over_raw_cost": env_s / raw_s,
+                         "vs_robosuite_70": (1 / env_s) / 70.0})
     table = pd.DataFrame(rows)
-    print(table[["action_space", "env_steps_per_s", "raw_mj_step25_per_s", "env_over_raw_cost",
-                 "vs_robosuite_70"]].to_string(index=False, float_format=lambda x: f"{x:.2f}"))
-    vices = table.set_index("action_space").loc["vices"]
-    print(f"\nvices: {vices.env_steps_per_s:.0f} env steps/s, {vices.env_over_raw_cost:.2f}x the "
-          f"cost of raw physics (target: >= 560 steps/s, within 5x)")
+    print(table[["action_space", "backend", "env_steps_per_s", "raw_mj_step25_per_s",
+                 "env_over_raw_cost", "vs_robosuite_70"]].to_string(
+        index=False, float_format=lambda x: f"{x:.2f}"))
+    for backend in args.backends:
+        vices = table[(table.action_space == "vices") & (table.backend == backend)].iloc[0]
+        print(f"vices ({backend}): {vices.env_steps_per_s:.0f} env steps/s, "
+              f"{vices.env_over_raw_cost:.2f}x the cost of raw physics")
     out = write_stamped_csv(table, args.out, steps=args.steps, repeats=args.repeats, substeps=25,
                             timestep_s=0.002)
     print(f"written: {out}")
