@@ -232,3 +232,19 @@ spaces = ["vices"]
     # a second run has nothing left to do but the failed item, which it leaves alone
     again = run_campaign(hours=0.05, plan=plan, verbose=False)
     assert (again["state"] == status.reset_index()["state"]).all()
+
+
+def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(tmp_path):
+    plan = load_plan(PLAN_PATH, root=tmp_path)
+    trains = [it for it in work_items(plan) if it.kind != "eval"]
+    assert trains[0].id == "phase1/wiping/vices/s0"  # the wiping proof first
+    others = [it for it in trains if it.task == "wiping" and it.id != trains[0].id]
+    assert {status_table(plan).set_index("item").loc[it.id, "state"] for it in others} == {"blocked"}
+    proof = trains[0].run_dir(plan)
+    proof.mkdir(parents=True)
+    (proof / "done.json").write_text("{}")
+    for level, expected in ((0.5, "blocked"), (0.8, "pending")):  # the plan's level: 0.7
+        pd.DataFrame({"episode/success": [0.1] * 5 + [level] * 10}).to_csv(proof / "metrics.csv")
+        states = status_table(plan).set_index("item")["state"]
+        assert states[others[0].id] == expected
+    assert states["phase1/door/vices/s0"] == "pending"  # other tasks are never gated

@@ -150,9 +150,37 @@ def _phase_items(plan: Plan, phase: str, seed: int) -> list[Item]:
 
 
 def training_items(plan: Plan) -> list[Item]:
-    """Training work in round-robin order: every cell of seed 0, then of seed 1, ..."""
-    phases = plan.data.get("order", {}).get("phases", ["phase1", "ablation", "phase2"])
-    return [it for seed in plan.seeds for phase in phases for it in _phase_items(plan, phase, seed)]
+    """Training work in round-robin order: every cell of seed 0, then of seed 1, ...; the runs
+    named in ``order.first`` (e.g. a task's first proof) go before all others."""
+    order = plan.data.get("order", {})
+    phases = order.get("phases", ["phase1", "ablation", "phase2"])
+    items = [it for seed in plan.seeds for phase in phases for it in _phase_items(plan, phase, seed)]
+    first = list(order.get("first", []))
+    unknown = set(first) - {it.id for it in items}
+    if unknown:
+        raise ValueError(f"plan order.first names unknown runs: {', '.join(sorted(unknown))}")
+    return sorted(items, key=lambda it: first.index(it.id) if it.id in first else len(first))
+
+
+def gate(plan: Plan, item: Item) -> tuple[bool, str]:
+    """Whether ``order.gates`` lets a training item of this task start: a gate names a proof run
+    and a level that its training curve (``column``, the mean over its last ``window``
+    iterations) must reach once it is finished, before the task's other runs may spend CPU."""
+    spec = plan.data.get("order", {}).get("gates", {}).get(item.task)
+    if not spec or item.kind == "eval" or item.run_id == spec["run"]:
+        return True, ""
+    proof = next((x for x in training_items(plan) if x.id == spec["run"]), None)
+    if proof is None:
+        raise ValueError(f"plan order.gates.{item.task} names an unknown run {spec['run']!r}")
+    run_dir = proof.run_dir(plan)
+    if not (run_dir / "done.json").exists():
+        return False, f"waits for the proof run {proof.id}"
+    curve = pd.read_csv(run_dir / "metrics.csv")[spec.get("column", "episode/success")]
+    level = float(curve.dropna().tail(int(spec.get("window", 10))).mean())
+    if level >= float(spec["level"]):
+        return True, ""
+    return False, (f"the proof run {proof.id} reached {level:.3f} < {spec['level']}: "
+                   "find out why before spending the other runs")
 
 
 def eval_items(plan: Plan, run: Item) -> list[Item]:
@@ -251,6 +279,9 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
             return "blocked", why
         if ok is False:
             return "skipped", why
+    ok, why = gate(plan, item)
+    if not ok:
+        return "blocked", why
     return "pending", ""
 
 
