@@ -156,7 +156,7 @@ def test_command_line_reports_bad_input_and_trains(tmp_path):
                           "--action-space", "vice", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2
-    assert "unknown action space 'vice'; choose one of joint_torque" in bad.stderr
+    assert "invalid choice: 'vice'" in bad.stderr and "joint_torque" in bad.stderr
     ok = subprocess.run([sys.executable, "-m", "vicesbook", "train", "--task", "toy", "--steps",
                          "400", "--workers", "0", "--out", str(tmp_path / "t"), "--ppo",
                          '{"num_envs": 2, "rollout_steps": 100, "minibatches": 2}'],
@@ -167,6 +167,22 @@ def test_command_line_reports_bad_input_and_trains(tmp_path):
                             "--steps", "400", "--out", str(tmp_path / "t")],
                            capture_output=True, text=True)
     assert again.returncode == 2 and "--resume" in again.stderr
+    config_before = (tmp_path / "t" / "config.json").read_text()
+    longer = subprocess.run([sys.executable, "-m", "vicesbook", "train", "--task", "toy",
+                             "--steps", "800", "--workers", "0", "--resume", "--out",
+                             str(tmp_path / "t"), "--ppo",
+                             '{"num_envs": 2, "rollout_steps": 100, "minibatches": 2}'],
+                            capture_output=True, text=True)
+    assert longer.returncode == 2 and "--extend" in longer.stderr and "400" in longer.stderr
+    assert (tmp_path / "t" / "config.json").read_text() == config_before  # untouched
+    for args, message in ((["--workers", "-1"], "must be >= 0"), (["--seed", "-1"], "must be >= 0"),
+                          (["--task-options", '{"bogus": 1}'],
+                           "unknown option(s) bogus for task 'door'; valid options: time_limit")):
+        out = tmp_path / "never"
+        bad = subprocess.run([sys.executable, "-m", "vicesbook", "train", "--task", "door",
+                              "--out", str(out), *args], capture_output=True, text=True)
+        assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+        assert not out.exists()  # nothing written before the input was validated
 
 
 # -- unbiased episode statistics (issue 11, "Statistics that do not lie") ---------------------

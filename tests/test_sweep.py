@@ -8,7 +8,7 @@ TOY_PPO = {"num_envs": 1, "rollout_steps": 100, "epochs": 1, "minibatches": 2}
 
 
 def test_failing_run_is_reported_and_finished_runs_are_skipped(tmp_path):
-    grid = Grid(tasks=["toy"], action_spaces=["vices", "not_a_space"], seeds=[0, 1],
+    grid = Grid(tasks=["toy"], action_spaces=["vices", "ee_medium"], seeds=[0, 1],
                 steps=200, name="t", runs_dir=str(tmp_path / "runs"), ppo=TOY_PPO, workers=0)
     grid_bad = Grid(tasks=["door"], action_spaces=["not_a_space"], seeds=[0], steps=200,
                     name="bad", runs_dir=str(tmp_path / "runs"), ppo=TOY_PPO, workers=0)
@@ -17,7 +17,7 @@ def test_failing_run_is_reported_and_finished_runs_are_skipped(tmp_path):
     assert list(summary["status"]) == ["ok"] * 4
     bad = sweep(grid_bad, out_dir=tmp_path, show_progress=False)
     assert bad["status"].iloc[0] == "failed"
-    assert "unknown action space 'not_a_space'" in bad["error"].iloc[0]
+    assert "invalid choice: 'not_a_space'" in bad["error"].iloc[0]
     again = sweep(grid, parallel=2, out_dir=tmp_path, show_progress=False)
     assert set(again["status"]) == {"skipped (finished)"}
     table = pd.read_csv(tmp_path / "t.csv")
@@ -32,7 +32,28 @@ def test_mixed_grid_completes_the_good_runs(tmp_path):
     summary = sweep(grid, out_dir=tmp_path, show_progress=False)
     status = dict(zip(summary["task"], summary["status"]))
     assert status == {"toy": "ok", "dor": "failed"}
-    assert "unknown task 'dor'" in summary.set_index("task").loc["dor", "error"]
+    assert "invalid choice: 'dor'" in summary.set_index("task").loc["dor", "error"]
+
+
+def test_sweep_command_exits_non_zero_when_a_run_failed_and_names_a_bad_config(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    config = tmp_path / "grid.json"
+    config.write_text(json.dumps({"tasks": ["toy", "dor"], "steps": 200, "workers": 0,
+                                  "ppo": TOY_PPO, "runs_dir": str(tmp_path / "runs")}))
+    run = subprocess.run([sys.executable, "-m", "vicesbook", "sweep", "--config", str(config),
+                          "--name", "cli", "--out", str(tmp_path / "tables")],
+                         capture_output=True, text=True)
+    assert run.returncode == 1, run.stderr
+    assert "1 of 2 runs failed" in run.stderr
+    table = pd.read_csv(tmp_path / "tables" / "cli.csv")  # --out: the tables go there
+    assert list(table["status"]) == ["ok", "failed"]
+    config.write_text("{not json")
+    bad = subprocess.run([sys.executable, "-m", "vicesbook", "sweep", "--config", str(config)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and str(config) in bad.stderr and "not valid JSON" in bad.stderr
 
 
 def test_ray_backend_on_a_local_instance(tmp_path):

@@ -497,12 +497,15 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
     if hours <= 0:
         raise ValueError(f"hours must be > 0, got {hours}")
     plan = plan or load_plan()
+    from vicesbook.experiments.train import ensure_writable
+    ensure_writable(plan.runs_dir)  # a clear error now, not at the first checkpoint
     deadline = time.time() + hours * 3600.0
     kill_at = deadline + 120.0
     logs = plan.root / "logs"
     say = (lambda m: print(m, flush=True)) if verbose else (lambda m: None)
     if backend == "ray":
-        import ray
+        from vicesbook.experiments.sweep import import_ray
+        ray = import_ray()
         ray.init(address=ray_address, ignore_reinit_error=True, include_dashboard=False,
                  log_to_driver=False)
         remote = ray.remote(num_cpus=1)(_run_subprocess)

@@ -32,7 +32,8 @@ from vicesbook.experiments.provenance import code_version
 ROOT = Path(__file__).resolve().parents[2]
 FINAL_WINDOW = 5  # iterations averaged for a run's final metrics
 GRID_KEYS = ("tasks", "action_spaces", "robots", "seeds", "steps", "name", "runs_dir",
-             "backend", "parallel", "workers", "ray_address", "task_options", "ppo", "profile")
+             "backend", "parallel", "workers", "ray_address", "task_options", "ppo", "profile",
+             "out")
 
 
 @dataclass
@@ -106,12 +107,25 @@ def _summarise(grid: Grid, results: list[dict]) -> tuple[pd.DataFrame, pd.DataFr
     return summary, (pd.concat(curves, ignore_index=True) if curves else pd.DataFrame())
 
 
+def import_ray():
+    """Ray, or a clear error saying how to install it (it is an optional extra)."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray backend needs Ray: pip install 'vicesbook[ray]' (or "
+                         "pip install ray); the local backend needs nothing more") from None
+    return ray
+
+
 def sweep(grid: Grid, backend: str = "local", parallel: int | None = None,
           ray_address: str | None = None, out_dir: str | Path | None = None,
           show_progress: bool = True) -> pd.DataFrame:
     """Run the grid; returns the summary table (also written under ``data/sweeps``)."""
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose one of local, ray")
+    from vicesbook.experiments.train import ensure_writable
+    out_dir = ensure_writable(Path(out_dir) if out_dir else ROOT / "data" / "sweeps")
+    ensure_writable(grid.runs_dir)
     runs = grid.runs()
     bar = tqdm(total=len(runs), unit="run", desc=f"sweep {grid.name}", disable=not show_progress)
     results: list[dict] = []
@@ -121,8 +135,7 @@ def sweep(grid: Grid, backend: str = "local", parallel: int | None = None,
                 results.append(res)
                 bar.update(1)
     else:
-        import ray
-
+        ray = import_ray()
         ray.init(address=ray_address, ignore_reinit_error=True, include_dashboard=False,
                  log_to_driver=False)
         remote = ray.remote(num_cpus=1)(run_one)
@@ -135,8 +148,6 @@ def sweep(grid: Grid, backend: str = "local", parallel: int | None = None,
     order = {tuple(r.values()): i for i, r in enumerate(runs)}
     results.sort(key=lambda r: order[(r["task"], r["action_space"], r["robot"], r["seed"])])
     summary, curves = _summarise(grid, results)
-    out_dir = Path(out_dir) if out_dir else ROOT / "data" / "sweeps"
-    out_dir.mkdir(parents=True, exist_ok=True)
     summary.to_csv(out_dir / f"{grid.name}.csv", index=False)
     if not curves.empty:
         curves.to_csv(out_dir / f"{grid.name}_curves.csv", index=False)
@@ -151,7 +162,13 @@ def sweep_from_args(args) -> pd.DataFrame:
     """The ``python -m vicesbook sweep`` entry point: a JSON config file and/or flags."""
     values: dict = {}
     if args.config:
-        values = json.loads(Path(args.config).read_text())
+        try:
+            values = json.loads(Path(args.config).read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"sweep config {args.config} is not valid JSON: {e}") from None
+        if not isinstance(values, dict):
+            raise ValueError(f"sweep config {args.config} must hold a JSON object with the keys "
+                             f"{', '.join(GRID_KEYS)}")
         unknown = sorted(set(values) - set(GRID_KEYS))
         if unknown:
             raise ValueError(f"unknown sweep key(s) {', '.join(unknown)} in {args.config}; "
@@ -165,6 +182,7 @@ def sweep_from_args(args) -> pd.DataFrame:
     ray_address = values.pop("ray_address", args.ray_address)
     if "tasks" not in values:
         raise ValueError("a sweep needs --tasks (or 'tasks' in --config)")
-    summary = sweep(Grid(**values), backend, parallel, ray_address)
+    out_dir = values.pop("out", None) or getattr(args, "out", None)
+    summary = sweep(Grid(**values), backend, parallel, ray_address, out_dir=out_dir)
     print(summary[["task", "action_space", "robot", "seed", "status"]].to_string(index=False))
     return summary

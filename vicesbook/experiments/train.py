@@ -36,6 +36,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import pandas as pd
 import torch
 from tqdm.auto import tqdm
@@ -75,6 +76,28 @@ def run_is_locked(out: str | Path) -> bool:
             return True
         fcntl.flock(f, fcntl.LOCK_UN)
     return False
+
+
+def ensure_writable(folder: str | Path, need_bytes: int = 50_000_000) -> Path:
+    """Create ``folder`` if needed and check that files can be written there and that the disk
+    has ``need_bytes`` free (a run's checkpoints, tables and logs): a clear error *before* any
+    training starts, instead of a crash at the first checkpoint."""
+    import shutil
+
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".write-test"
+        probe.write_bytes(b"ok")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(f"cannot write to {folder}: {e.strerror or e}; choose another output "
+                         f"folder") from None
+    free = shutil.disk_usage(folder).free
+    if free < need_bytes:
+        raise ValueError(f"only {free / 1e6:.0f} MB free on the disk of {folder}; a run needs "
+                         f"about {need_bytes / 1e6:.0f} MB")
+    return folder
 
 
 def resolve_task_options(task: str, task_options: dict | None, profile) -> dict:
@@ -123,18 +146,33 @@ def load_checkpoint(path: str | Path) -> dict:
     return ckpt
 
 
-def _check_same_run(ckpt: dict, spec: EnvSpec, config: PPOConfig, path: Path) -> None:
+def _check_same_run(ckpt: dict, spec: EnvSpec, config: PPOConfig, path: Path,
+                    extend: bool = False) -> None:
+    """Refuse a resume that would not continue the same run: every task option and every PPO
+    option must match (``torch_threads`` included: 1 against 2 threads changes results by ~1e-5
+    after 8k steps). A different ``total_steps`` is allowed only with ``extend=True``: the run
+    then continues to the new total, its learning-rate schedule recomputed from the next
+    iteration on."""
     saved_spec, saved_cfg = ckpt["env_spec"], ckpt["ppo_config"]
     for key, value in spec.to_dict().items():
         if saved_spec.get(key) != value:
             raise ValueError(f"cannot resume {path}: it was trained with {key}="
                              f"{saved_spec.get(key)!r}, this run asks for {key}={value!r}")
     current = asdict(config)
-    for key in ("num_envs", "rollout_steps", "seed", "epochs", "minibatches", "hidden"):
-        saved, now = saved_cfg.get(key), current[key]
-        if (list(saved) if isinstance(saved, (list, tuple)) else saved) != \
+    for key, now in current.items():
+        if key not in saved_cfg:  # an option added after the checkpoint was written
+            continue
+        saved = saved_cfg[key]
+        if (list(saved) if isinstance(saved, (list, tuple)) else saved) == \
                 (list(now) if isinstance(now, (list, tuple)) else now):
-            raise ValueError(f"cannot resume {path}: PPO option {key} was {saved!r}, now {now!r}")
+            continue
+        if key == "total_steps":
+            if extend:
+                continue
+            raise ValueError(f"cannot resume {path}: it was planned for {saved:,} env steps, this "
+                             f"call asks for {now:,}; pass extend=True (--extend) to change the "
+                             f"run's total (its learning-rate schedule follows the new total)")
+        raise ValueError(f"cannot resume {path}: PPO option {key} was {saved!r}, now {now!r}")
 
 
 def train(task: str, robot: str = "panda", action_space: str = "vices", seed: int = 0,
@@ -144,7 +182,7 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
           progress: Callable[[dict], None] | None = None, show_progress: bool = True,
           stop_after_iterations: int | None = None, profile: str | None = None,
           deadline: float | None = None, iteration_seconds: float | None = None,
-          start_method: str | None = None) -> pd.DataFrame:
+          start_method: str | None = None, extend: bool = False) -> pd.DataFrame:
     """Train PPO and return the metrics table (also in ``out/metrics.csv``).
 
     Args:
@@ -168,23 +206,36 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
         iteration_seconds: estimated duration of one iteration, used against ``deadline`` until
             one has been measured.
         start_method: how worker processes start (see :mod:`vicesbook.rl.workers`).
+        extend: with ``resume``, allow a ``steps`` different from the run's planned total (the
+            run continues to the new total); without it a different total is refused.
+
+    Everything is validated before anything is written: a failed call leaves an existing run's
+    files as they were.
     """
-    if steps < 1:
-        raise ValueError(f"steps must be a positive number of environment steps, got {steps}")
+    if not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be a positive number of environment steps, got {steps!r}")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if workers is not None and (not isinstance(workers, (int, np.integer)) or workers < 0):
+        raise ValueError(f"workers must be an integer >= 0 (0: in-process) or None (one per "
+                         f"environment), got {workers!r}")
     spec = EnvSpec(task, robot, action_space, resolve_task_options(task, task_options, profile))
+    if not task.startswith("toy"):
+        from vicesbook.tasks import check_names
+        check_names(task, robot, action_space, spec.options)
     config = PPOConfig.from_dict({"seed": seed, "total_steps": steps, **(ppo_options or {})})
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt_path, metrics_path = out / "checkpoint.pt", out / "metrics.csv"
     rows: list[dict] = []
     ckpt = None
     if resume and ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
-        _check_same_run(ckpt, spec, config, ckpt_path)
+        _check_same_run(ckpt, spec, config, ckpt_path, extend=extend)
         rows = ckpt["rows"]
     elif not resume and ckpt_path.exists():
         raise FileExistsError(f"{out} already holds a run; pass resume=True (--resume) to continue "
                               f"it or choose another output folder")
+    ensure_writable(out)
     lock = lock_run(out)
     try:
         return _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progress,

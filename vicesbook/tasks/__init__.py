@@ -2,27 +2,26 @@
 
 from __future__ import annotations
 
+import importlib
+import inspect
+
 from vicesbook.control.action_spaces import ACTION_SPACES
 from vicesbook.robots.specs import ARMS
 from vicesbook.tasks.base import ControlledEnvironment, ControlledTask, Meters
 
 
-def _path_following(**kw):
-    from vicesbook.tasks.path_following import PathFollowing
-    return PathFollowing(**kw)
+# task name -> (module, class), imported on first use
+TASK_CLASSES = {"path_following": ("vicesbook.tasks.path_following", "PathFollowing"),
+                "door": ("vicesbook.tasks.door", "DoorOpening"),
+                "wiping": ("vicesbook.tasks.wiping", "SurfaceWiping")}
+TASKS = tuple(TASK_CLASSES)
 
 
-def _door(**kw):
-    from vicesbook.tasks.door import DoorOpening
-    return DoorOpening(**kw)
-
-
-def _wiping(**kw):
-    from vicesbook.tasks.wiping import SurfaceWiping
-    return SurfaceWiping(**kw)
-
-
-TASKS = {"path_following": _path_following, "door": _door, "wiping": _wiping}
+def task_class(task: str) -> type[ControlledTask]:
+    if task not in TASK_CLASSES:
+        raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    module, name = TASK_CLASSES[task]
+    return getattr(importlib.import_module(module), name)
 
 
 def make(task: str, robot: str = "panda", action_space: str = "vices", seed: int | None = 0,
@@ -40,6 +39,19 @@ def make(task: str, robot: str = "panda", action_space: str = "vices", seed: int
             ``"vicesbook"``, or a :class:`~vicesbook.control.profile.ControllerProfile`) and
             ``start_noise`` (joint noise of the start pose, rad; 0.02 by default, 0 for none).
     """
+    valid = check_names(task, robot, action_space, options)
+    try:
+        instance = task_class(task)(robot=robot, action_space=action_space, **options)
+    except TypeError as e:
+        raise ValueError(f"bad option for task {task!r}: {e}; valid options: "
+                         f"{', '.join(valid)}") from None
+    return ControlledEnvironment(instance, random_state=seed)
+
+
+def check_names(task: str, robot: str, action_space: str, options: dict) -> list[str]:
+    """Validate the names of a task, robot, action space and task options without building
+    anything (cheap); returns the task's valid option names. Raises ``ValueError`` naming what
+    was wrong and the valid choices."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
     if robot not in ARMS:
@@ -47,11 +59,20 @@ def make(task: str, robot: str = "panda", action_space: str = "vices", seed: int
     if action_space not in ACTION_SPACES:
         raise ValueError(f"unknown action space {action_space!r}; choose one of "
                          f"{', '.join(ACTION_SPACES)}")
-    try:
-        instance = TASKS[task](robot=robot, action_space=action_space, **options)
-    except TypeError as e:
-        raise ValueError(f"bad option for task {task!r}: {e}") from None
-    return ControlledEnvironment(instance, random_state=seed)
+    valid = task_options(task)
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(unknown)} for task {task!r}; valid "
+                         f"options: {', '.join(valid)}")
+    return valid
 
 
-__all__ = ["TASKS", "ControlledEnvironment", "ControlledTask", "Meters", "make"]
+def task_options(task: str) -> list[str]:
+    """The option names that :func:`make` accepts for ``task`` (its class's keyword arguments
+    besides ``robot`` and ``action_space``)."""
+    params = inspect.signature(task_class(task).__init__).parameters
+    return [n for n in params if n not in ("self", "robot", "action_space")]
+
+
+__all__ = ["TASKS", "TASK_CLASSES", "ControlledEnvironment", "ControlledTask", "Meters", "make",
+           "check_names", "task_class", "task_options"]
