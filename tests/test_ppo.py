@@ -293,3 +293,32 @@ def test_branch_continues_a_checkpoint_with_new_task_options(tmp_path):
     assert ckpt["branched_from"]["iteration"] == 4
     with pytest.raises(FileExistsError):
         branch(tmp_path / "a" / "checkpoint.pt", tmp_path / "b", {"energy_penalty": 0.5})
+
+
+def test_gae_ignores_a_non_finite_value_after_a_termination():
+    from vicesbook.rl.ppo import compute_gae
+    rewards, values = np.array([[1.0], [2.0]]), np.array([[0.5], [0.5]])
+    next_values = np.array([[0.5], [np.nan]])  # V' after the terminal step is never used
+    term = end = np.array([[0.0], [1.0]])
+    adv, ret = compute_gae(rewards, values, next_values, term, end, 0.9, 0.8)
+    np.testing.assert_allclose(adv[1], [2.0 - 0.5])
+    np.testing.assert_allclose(adv[0], [1.0 + 0.9 * 0.5 - 0.5 + 0.9 * 0.8 * 1.5])
+
+
+def test_an_uneven_batch_is_split_into_exactly_the_minibatches():
+    """Batch 1601 in 16 minibatches: before, a 17th minibatch of 1 sample made everything NaN."""
+    from vicesbook.rl.ppo import PPO
+    from vicesbook.rl.workers import EnvSpec, VecEnv
+
+    env = VecEnv(EnvSpec("toy"), 1, workers=0)
+    cfg = PPOConfig.from_dict({"num_envs": 1, "rollout_steps": 1601, "minibatches": 16,
+                               "epochs": 1, "total_steps": 1601})
+    learner = PPO(cfg, env, env.episode_steps)
+    row = learner.iteration()
+    assert all(bool(torch.isfinite(p).all()) for p in learner.agent.parameters())
+    losses = [v for k, v in row.items() if k.startswith("losses/")]
+    assert losses and np.all(np.isfinite(losses))
+    with pytest.raises(ValueError, match="cannot be split into 16 minibatches"):
+        PPO(PPOConfig.from_dict({"num_envs": 1, "rollout_steps": 20, "minibatches": 16}), env,
+            env.episode_steps)
+    env.close()

@@ -20,7 +20,7 @@ from vicesbook.rl.workers import EnvSpec, VecEnv, choose_start_method
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"rollout_steps": 8, "num_envs": 2, "minibatches": 2, "epochs": 1}
-TIMEOUT = 300  # s; 2 iterations of wiping (image) over 2 workers take ~10 s on the FACTS machine
+TIMEOUT = 300  # s; 2 iterations of wiping (image) over 2 workers take ~10 s on a 2-core machine
 
 
 def _tasks_take_profile() -> bool:

@@ -46,7 +46,13 @@ import numpy as np
 from vicesbook.control import compiled, joint, operational
 from vicesbook.control.interpolation import linear_schedule, rotate_quat, slerp_schedule
 from vicesbook.control.profile import (LINEAGE_JOINT_VELOCITY_KV, ControllerProfile,
-                                       resolve_profile)
+                                       lineage_per_joint, resolve_profile)
+
+# the VICES lineage's per-joint numbers for 7-joint arms (a 6-joint arm gets them mapped by joint
+# role: vicesbook.control.profile.lineage_per_joint)
+LINEAGE_TORQUE_FRACTION = (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1)
+LINEAGE_JOINT_KP_MIN = (10.0, 10.0, 10.0, 10.0, 10.0, 1.0, 1.0)  # 1/s^2
+LINEAGE_JOINT_KP_MAX = (100.0, 100.0, 100.0, 100.0, 50.0, 30.0, 10.0)  # 1/s^2
 from vicesbook.control.state import RobotState
 
 N_SUBSTEPS = 25  # physics steps of 2 ms per 50 ms (20 Hz) policy step, paper section V
@@ -217,10 +223,11 @@ class JointTorqueConfig:
 
     Attributes:
         fraction: per-joint range of tau_des as a fraction of the actuator limit (dimensionless);
-            default (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1), the VICES lineage's torque ranges.
+            None (default): the VICES lineage's torque ranges (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1)
+            on a 7-joint arm, (0.5, 0.5, 0.2, 0.2, 0.1, 0.1) on a 6-joint one (by joint role).
     """
 
-    fraction: tuple[float, ...] = (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1)
+    fraction: tuple[float, ...] | None = None
 
 
 class JointTorque(ActionSpace):
@@ -233,7 +240,10 @@ class JointTorque(ActionSpace):
                  **options) -> None:
         super().__init__(home, n_substeps, interpolate, profile, backend)
         self.config = _check_config(JointTorqueConfig, options)
-        limit = np.asarray(self.config.fraction) * home.torque_limit
+        fraction = self.config.fraction
+        if fraction is None:
+            fraction = lineage_per_joint(LINEAGE_TORQUE_FRACTION, self.n_joints, "fraction")
+        limit = np.asarray(fraction) * home.torque_limit
         self.fields = (Field("torque", -limit, limit, "N m", doc="torque added to gravity/Coriolis"),)
 
     def reset(self, state: RobotState) -> None:
@@ -282,10 +292,12 @@ class JointVelocity(ActionSpace):
         v = self.config.max_velocity * np.ones(self.n_joints)
         self.fields = (Field("velocity", -v, v, "rad/s", doc="desired joint velocity"),)
         if self.profile.joint_velocity_gains == "lineage":
-            if self.n_joints != len(LINEAGE_JOINT_VELOCITY_KV):
-                raise ValueError(f"the lineage joint-velocity gains are for 7 joints, not "
-                                 f"{self.n_joints}; use joint_velocity_gains='inertia'")
-            self.kv = np.array(LINEAGE_JOINT_VELOCITY_KV)  # N m s/rad
+            try:  # by joint role on a 6-joint arm (vicesbook.control.profile.lineage_per_joint)
+                kv = lineage_per_joint(LINEAGE_JOINT_VELOCITY_KV, self.n_joints,
+                                       "joint-velocity gains")
+            except ValueError as e:
+                raise ValueError(f"{e}; use joint_velocity_gains='inertia'") from None
+            self.kv = np.array(kv)  # N m s/rad
         else:
             self.kv = np.diag(home.mass_matrix) / self.config.time_constant  # N m s/rad
 
@@ -312,14 +324,16 @@ class JointImpedanceConfig:
     Attributes:
         max_delta: |q_des - q| per action, rad (0.2: the VICES lineage's joint delta).
         kp: fixed stiffness of ``joint_position``, 1/s^2 (50: robosuite's joint-position default).
-        kp_min, kp_max: per-joint stiffness range of ``joint_impedance``, 1/s^2 (VICES lineage).
+        kp_min, kp_max: per-joint stiffness range of ``joint_impedance``, 1/s^2; None (default):
+            the VICES lineage's, (10, 10, 10, 10, 10, 1, 1) to (100, 100, 100, 100, 50, 30, 10)
+            on a 7-joint arm, by joint role on a 6-joint one (its joint 3 entries dropped).
         damping_ratio_max: upper end of the damping-ratio range [0, max] (2.0, VICES lineage).
     """
 
     max_delta: float = 0.2
     kp: float = 50.0
-    kp_min: tuple[float, ...] = (10.0, 10.0, 10.0, 10.0, 10.0, 1.0, 1.0)
-    kp_max: tuple[float, ...] = (100.0, 100.0, 100.0, 100.0, 50.0, 30.0, 10.0)
+    kp_min: tuple[float, ...] | None = None
+    kp_max: tuple[float, ...] | None = None
     damping_ratio_max: float = 2.0
 
 
@@ -341,8 +355,12 @@ class JointPosition(ActionSpace):
         fields = [Field("delta_q", -d, d, "rad", doc="q_des - q")]
         if self.variable:
             fields += [
-                Field("stiffness", c.kp_min, c.kp_max, "1/s^2", self.profile.stiffness_scale,
-                      "kp per joint"),
+                Field("stiffness",
+                      lineage_per_joint(LINEAGE_JOINT_KP_MIN, self.n_joints, "kp_min")
+                      if c.kp_min is None else c.kp_min,
+                      lineage_per_joint(LINEAGE_JOINT_KP_MAX, self.n_joints, "kp_max")
+                      if c.kp_max is None else c.kp_max,
+                      "1/s^2", self.profile.stiffness_scale, "kp per joint"),
                 Field("damping_ratio", np.zeros(self.n_joints),
                       c.damping_ratio_max * np.ones(self.n_joints), "1", doc="kd = 2 zeta sqrt(kp)"),
             ]

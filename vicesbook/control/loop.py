@@ -1,7 +1,7 @@
 """The 500 Hz loop: one policy action -> 25 physics substeps of ``mj_step1 -> torque -> mj_step2``.
 
 Splitting each substep at ``mj_step1`` gives the controller fresh kinematics, inertia factor and
-bias forces for the current state at no extra cost (FACTS.md), which dm_control's
+bias forces for the current state at no extra cost (measured: the same speed as ``mj_step``), which dm_control's
 ``before_substep`` hook (called before a full ``mj_step``) cannot.
 """
 

@@ -71,7 +71,8 @@ def orientation_error(quat_goal: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """``R_goal (-) R``: the world-frame rotation vector e with ``exp([e]x) R = R_goal``, rad.
 
     ``mju_subQuat`` returns the difference in the local frame of ``quat``; rotating it by ``quat``
-    expresses it in the world frame, where the rotational Jacobian lives (FACTS.md pitfall).
+    expresses it in the world frame, where the rotational Jacobian lives (used unrotated, the
+    end effector settles with a ~2 cm steady-state error).
     """
     local = np.empty(3)
     mujoco.mju_subQuat(local, quat_goal, quat)

@@ -36,7 +36,8 @@ stiffness ratios.
 The lineage neglects it; at 1 rad/s joint speeds it reaches ~3 m/s^2, more than ee_low commands.
 
 ``joint_velocity_gains``: ``lineage`` = kv (8, 7, 6, 4, 2, 0.5, 0.1) N m s/rad (robosuite
-``vices_iros19`` joint-velocity config); ``inertia`` = kv_i = M_ii(q_home) / T with T = 0.05 s,
+``vices_iros19`` joint-velocity config; on a 6-joint arm (8, 7, 4, 2, 0.5, 0.1), mapped by joint
+role, see :func:`lineage_per_joint`); ``inertia`` = kv_i = M_ii(q_home) / T with T = 0.05 s,
 so every joint reaches 63 % of a velocity step in ~T whatever its link inertia.
 
 ``torque_limits``: ``model`` = the MJCF motors' ctrlrange (robosuite's, hence the paper's: Panda
@@ -53,8 +54,29 @@ STIFFNESS_SCALES = ("linear", "log")
 JOINT_VELOCITY_GAINS = ("lineage", "inertia")
 TORQUE_LIMITS = ("model", "datasheet")
 
-# N m s/rad, robosuite vices_iros19 joint-velocity controller config (FACTS.md, "The VICES lineage")
+# N m s/rad, the joint-velocity gains of the robosuite vices_iros19 branch's controller config
 LINEAGE_JOINT_VELOCITY_KV = (8.0, 7.0, 6.0, 4.0, 2.0, 0.5, 0.1)
+
+# The lineage's per-joint numbers are for 7-joint arms. For a 6-joint arm (UR5e: base, shoulder,
+# elbow, three wrist joints) they are mapped by joint role: the 7-joint arms' joint 3 (the
+# redundant upper-arm roll between shoulder and elbow) has no counterpart and is dropped, so base,
+# shoulder and elbow take the lineage's joints 1, 2, 4 and the wrist its joints 5, 6, 7. Other arm
+# sizes have no lineage numbers (a ValueError names the option to set).
+LINEAGE_ROLES = {7: (0, 1, 2, 3, 4, 5, 6), 6: (0, 1, 3, 4, 5, 6)}
+
+
+def lineage_per_joint(values: tuple[float, ...], n_joints: int, what: str) -> tuple[float, ...]:
+    """The lineage's 7-joint ``values`` for an arm of ``n_joints`` joints, mapped by joint role
+    (see ``LINEAGE_ROLES``); 7 joints get ``values`` unchanged."""
+    if len(values) != 7:
+        raise ValueError(f"{what}: the lineage numbers have 7 entries, got {len(values)}")
+    try:
+        roles = LINEAGE_ROLES[n_joints]
+    except KeyError:
+        raise ValueError(f"{what}: the VICES lineage has no numbers for a {n_joints}-joint arm "
+                         f"(only {', '.join(map(str, sorted(LINEAGE_ROLES)))}); pass them "
+                         f"explicitly") from None
+    return tuple(values[i] for i in roles)
 
 
 @dataclass(frozen=True)

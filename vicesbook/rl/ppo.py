@@ -38,12 +38,18 @@ from torch import nn
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyper-parameters (defaults: the VICES lineage's baselines ppo2 template, FACTS.md).
+    """PPO hyper-parameters (defaults: the VICES lineage's baselines ppo2 template: 1024 steps per
+    rollout, 16 minibatches, 6 epochs, lr 3e-4, gamma 0.99, lambda 0.95, clip 0.2, MLP 2 x 64).
+
+    Departures from that template, the same for every action space (so the comparison between
+    spaces is unaffected): ``init_log_std`` -0.5 (ppo2: 0, a policy std of 1 on actions in
+    [-1, 1]); no value clipping (ppo2 clips the value update like the ratio; ``value_clip``
+    turns it on); normalised rewards are not clipped to +-10 (ppo2's VecNormalize clips them).
 
     Attributes:
         total_steps: environment steps to train for (all environments together).
         num_envs: parallel environments, spread over the worker processes (4 over 2 workers
-            amortises the inter-process latency: ~1,100 samples/s on 2 cores, FACTS machine).
+            amortises the inter-process latency on 2 cores).
         rollout_steps: steps per environment per iteration (None: 5 episode lengths).
         epochs: optimisation passes over each rollout.
         minibatches: minibatches per epoch.
@@ -228,7 +234,9 @@ def compute_gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray
     advantages = np.zeros_like(rewards, dtype=np.float64)
     last = np.zeros(rewards.shape[1:], dtype=np.float64)
     for t in reversed(range(T)):
-        delta = rewards[t] + gamma * (1.0 - terminations[t]) * next_values[t] - values[t]
+        # no bootstrap after a termination: a where, so that a non-finite V' there cannot leak
+        bootstrap = np.where(terminations[t] > 0, 0.0, next_values[t])
+        delta = rewards[t] + gamma * bootstrap - values[t]
         last = delta + gamma * lam * (1.0 - episode_ends[t]) * last
         advantages[t] = last
     return advantages, advantages + values
@@ -279,6 +287,10 @@ class PPO:
         self.episode_steps = int(episode_steps)
         self.rollout_steps = config.rollout_steps or 5 * episode_steps
         self.batch = self.rollout_steps * config.num_envs
+        if self.batch < 2 * config.minibatches:
+            raise ValueError(f"a batch of {self.batch} samples (rollout_steps x num_envs) cannot "
+                             f"be split into {config.minibatches} minibatches of >= 2 samples; "
+                             f"lower minibatches or raise rollout_steps / num_envs")
         self.iterations = max(1, math.ceil(config.total_steps / self.batch))
         self.iteration_done = 0
         self.generator = torch.Generator().manual_seed(config.seed)
@@ -369,12 +381,12 @@ class PPO:
             frac = 1.0 - self.iteration_done / self.iterations
             for group in self.optimizer.param_groups:
                 group["lr"] = frac * cfg.lr
-        mb = max(1, self.batch // cfg.minibatches)
         stats: dict[str, list[float]] = {}
         for _ in range(cfg.epochs):
             perm = torch.randperm(self.batch, generator=self.generator)
-            for start in range(0, self.batch, mb):
-                idx = perm[start:start + mb]
+            # exactly `minibatches` parts (sizes differ by at most one sample); a leftover
+            # minibatch of one sample would make the advantage std NaN
+            for idx in torch.tensor_split(perm, cfg.minibatches):
                 mean, log_std, v = self.agent(obs[idx], image[idx] if image is not None else None)
                 a = adv_t[idx]
                 a = (a - a.mean()) / (a.std() + 1e-8)

@@ -22,7 +22,7 @@ INTEGRATOR = "implicitfast"
 
 
 class Arm(composer.Entity):
-    """A 7-DoF arm with torque actuators.
+    """A 6- or 7-DoF arm with torque actuators.
 
     Args:
         robot: registry name, one of :data:`vicesbook.robots.specs.ARMS`.
@@ -34,6 +34,11 @@ class Arm(composer.Entity):
         self._mjcf_root = mjcf.from_path(str(robosuite_assets() / self._spec.xml))
         self._mjcf_root.model = self._spec.name
         self._joints = [self._mjcf_root.find("joint", j) for j in self._spec.joints]
+        if self._spec.continuous_joint_range is not None:
+            for joint in self._joints:
+                if joint.range is None:
+                    joint.limited = "true"
+                    joint.range = list(self._spec.continuous_joint_range)
         for joint, damping, friction, armature in zip(
             self._joints, self._spec.damping, self._spec.frictionloss, self._spec.armature
         ):
@@ -104,11 +109,14 @@ class Arm(composer.Entity):
 
     @property
     def collision_geoms(self) -> list:
-        """The arm's own collision geoms (group 0), without the tool's."""
+        """The arm's own collision geoms (group ``spec.collision_group``, 0 but for the xArm7,
+        that can collide: contype or conaffinity nonzero), without the tool's."""
         tool_geoms = set(self._tool.mjcf_model.find_all("geom")) if self._tool else set()
+        group = self._spec.collision_group
         return [
             g for g in self._mjcf_root.find_all("geom")
-            if g not in tool_geoms and (g.group in (None, 0)) and g.contype != 0
+            if g not in tool_geoms and (g.group in (None, group))
+            and (g.contype != 0 or g.conaffinity != 0)
         ]
 
     def set_home(self, physics, qpos=None) -> None:

@@ -1,5 +1,7 @@
 """Robot specifications: every number the simulation uses for an arm, with its unit and source.
 
+Arms: the paper's Panda and Sawyer, and IIWA, UR5e (6 joints), Kinova3 (Gen3), Jaco, xArm7.
+
 Torque limits come from the ``<motor ctrlrange>`` of robosuite's MJCF (robosuite 1.5.2). Franka's
 datasheet gives 87 N m for Panda joints 1-4 and 12 N m for joints 5-7; robosuite, and hence the
 VICES paper, use 80 N m for joints 1-5 and 12 N m for joints 6-7. Joint damping and friction loss
@@ -26,7 +28,8 @@ class ArmSpec:
     """Static description of one arm model.
 
     Attributes:
-        name: registry name (``panda``, ``sawyer``).
+        name: registry name (``panda``, ``sawyer``, ``iiwa``, ``ur5e``, ``kinova3``, ``jaco``,
+            ``xarm7``).
         xml: MJCF path relative to robosuite's ``models/assets`` folder.
         joints: the arm's hinge joint names in the MJCF, base to flange.
         hand_body: body at the flange where tools mount.
@@ -41,6 +44,11 @@ class ArmSpec:
             that at ``home_qpos`` every tool's frame is the same in the world: x forward (+x),
             z down. Tasks defined relative to the tool's home pose are then the same for every
             arm (computed from each arm's home flange orientation; checked by a test).
+        continuous_joint_range: (low, high), rad, given to the joints the MJCF leaves unlimited
+            (None: none are changed). Kinova's Gen3 model has four continuous joints with no
+            range; the task code's joint-limit checks, start noise and IK need a finite one.
+        collision_group: the MJCF geom group of the arm's collision geoms (0; the xArm7 model
+            has one set of meshes, in group 1, that both render and collide).
     """
 
     name: str
@@ -53,6 +61,8 @@ class ArmSpec:
     armature: tuple[float, ...]
     datasheet_torque_limits: tuple[float, ...]
     tool_mount_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    continuous_joint_range: tuple[float, float] | None = None
+    collision_group: int = 0
 
     @property
     def dof(self) -> int:
@@ -91,7 +101,103 @@ SAWYER = ArmSpec(
     tool_mount_quat=(0.996230, 0.000035, -0.000393, 0.086756),
 )
 
-ARMS: dict[str, ArmSpec] = {spec.name: spec for spec in (PANDA, SAWYER)}
+# --- More arms (issue 13): the other robosuite 1.5.2 manipulators, set up the same way ------------
+# Damping and friction loss: robosuite 1.5.2's run-time values, i.e. the MJCF's own where it has
+# one (``RobotModel.__init__`` sets 0.1 N m s/rad and 0.1 N m only where the MJCF has none:
+# ``force=False``), overridden where the robot class forces one (``XArm7.__init__`` damping).
+# Armature: 0.1 kg m^2 on every joint as for the Panda and Sawyer (the MJCFs have none; robosuite's
+# run-time 5 / (i + 1) kg m^2 is not used, see the module docstring). The light wrists of these
+# arms (UR5e wrist 3: 0.19 kg, Jaco and Kinova3 wrists 0.46-0.68 kg, xArm7 link 7: 0.17 kg) are
+# lighter than the Sawyer's 0.33 kg link 6 only on the last link; 0.1 kg m^2 keeps every joint's
+# M_ii >= 0.1 kg m^2 as there, and the physics tests (Lambda, gravity hold, step response,
+# tests/test_more_arms.py) pass with it at 2 ms. Home poses: robosuite's ``init_qpos``.
+# ``tool_mount_quat``: R_mount = R_flange(home)^T diag(1, -1, -1), as for the Panda and Sawyer.
+TWO_PI = 2.0 * np.pi
+
+IIWA = ArmSpec(
+    name="iiwa",
+    xml="robots/iiwa/robot.xml",
+    joints=tuple(f"joint_{i}" for i in range(1, 8)),
+    hand_body="right_hand",
+    home_qpos=(0.0, 0.65, 0.0, -1.89, 0.0, 0.6, 0.0),  # rad, robosuite IIWA.init_qpos
+    damping=(0.1,) * 7,  # N m s/rad, robosuite MJCF (every joint 0.1)
+    frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default (the MJCF has none)
+    armature=ARMATURE,
+    # N m, KUKA LBR iiwa 7 R800 brochure (the MJCF's cited source; its motors use the same):
+    # 176 A1-A2, 110 A3-A5, 40 A6-A7
+    datasheet_torque_limits=(176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0),
+    tool_mount_quat=(1.0, 0.0, -0.000796, 0.0),
+)
+
+UR5E = ArmSpec(
+    name="ur5e",
+    xml="robots/ur5e/robot.xml",
+    joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+            "wrist_2_joint", "wrist_3_joint"),
+    hand_body="right_hand",
+    home_qpos=(-0.47, -1.735, 2.48, -2.275, -1.59, -1.991),  # rad, robosuite UR5e.init_qpos
+    damping=(0.001,) * 6,  # N m s/rad, robosuite MJCF (every joint 0.001)
+    frictionloss=(0.01,) * 6,  # N m, robosuite MJCF (every joint 0.01)
+    armature=(0.1,) * 6,
+    # N m, Universal Robots "max joint torques" article (the MJCF's cited source): size-3 joints
+    # (base, shoulder, elbow) 150, size-1 wrists 28; the motors use the same
+    datasheet_torque_limits=(150.0, 150.0, 150.0, 28.0, 28.0, 28.0),
+    tool_mount_quat=(0.999441, -0.000117, 0.022542, -0.024693),
+)
+
+KINOVA3 = ArmSpec(
+    name="kinova3",
+    xml="robots/kinova3/robot.xml",
+    joints=tuple(f"Actuator{i}" for i in range(1, 8)),
+    hand_body="right_hand",
+    home_qpos=(0.0, 0.65, 0.0, 1.89, 0.0, 0.6, -np.pi / 2),  # rad, robosuite Kinova3.init_qpos
+    damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite MJCF
+    frictionloss=(0.1,) * 7,  # N m, robosuite RobotModel default (the MJCF has none)
+    armature=ARMATURE,
+    # N m: robosuite's motors, which its MJCF says are "pulled directly from" the Kinova Gen3
+    # user guide (UG-014, p. 24): 32 on joints 1-5, 13 on joints 6-7. Not checked against the
+    # guide here, so the datasheet option equals the model's.
+    datasheet_torque_limits=(32.0, 32.0, 32.0, 32.0, 32.0, 13.0, 13.0),
+    tool_mount_quat=(1.0, -0.000008, -0.000796, -0.000002),
+    # joints 1, 3, 5, 7 are continuous (no range in the MJCF): +-2 pi like robosuite's UR5e, Jaco
+    # and xArm7 continuous joints
+    continuous_joint_range=(-TWO_PI, TWO_PI),
+)
+
+JACO = ArmSpec(
+    name="jaco",
+    xml="robots/jaco/robot.xml",
+    joints=tuple(f"j2s7s300_joint_{i}" for i in range(1, 8)),
+    hand_body="right_hand",
+    home_qpos=(3.192, 3.68, 0.0, 1.17, 0.05, 3.76, 3.142),  # rad, robosuite Jaco.init_qpos
+    damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite MJCF
+    frictionloss=(0.01,) * 7,  # N m, robosuite MJCF (every joint 0.01)
+    armature=ARMATURE,
+    # N m: robosuite's motors, from the Kinova KA-75+ / KA-58 actuator spec sheet its MJCF cites
+    # (30.5 on joints 1-5, 6.8 on joints 6-7). Not checked against the sheet here, so the
+    # datasheet option equals the model's.
+    datasheet_torque_limits=(30.5, 30.5, 30.5, 30.5, 30.5, 6.8, 6.8),
+    tool_mount_quat=(0.99986, 0.014789, -0.006217, -0.004723),
+)
+
+XARM7 = ArmSpec(
+    name="xarm7",
+    xml="robots/xarm7/robot.xml",
+    joints=tuple(f"joint{i}" for i in range(1, 8)),
+    hand_body="right_hand",
+    home_qpos=(0.0, 0.0, 0.0, 0.39 * np.pi, 0.0, 0.39 * np.pi, 0.0),  # rad, robosuite XArm7.init_qpos
+    damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite XArm7.__init__ (forced)
+    frictionloss=(1.0,) * 7,  # N m, robosuite MJCF (every joint 1)
+    armature=ARMATURE,
+    # N m: robosuite's motors (80 on every joint; the MJCF cites no source). No datasheet figure
+    # is known here, so the datasheet option equals the model's.
+    datasheet_torque_limits=(80.0,) * 7,
+    tool_mount_quat=(0.0, 0.0, 0.0, 1.0),
+    collision_group=1,
+)
+
+ARMS: dict[str, ArmSpec] = {spec.name: spec
+                            for spec in (PANDA, SAWYER, IIWA, UR5E, KINOVA3, JACO, XARM7)}
 
 
 def arm_spec(name: str) -> ArmSpec:

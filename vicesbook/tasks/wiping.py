@@ -36,7 +36,8 @@ Reward per control step (terms in ``task.last_reward_terms``):
 Success (paper): the fraction of elements wiped.
 
 Observations: ``image``, 48x48x3 RGB (uint8) from a fixed camera above the table, rendered with
-the cheap settings of FACTS.md (collision geoms only, no shadows or reflections), plus the
+cheap settings (collision geoms only, no shadows or reflections: ~3 ms a frame on a software
+rasteriser, against ~200 ms with the default visual settings), plus the
 end-effector pose and velocity; ``observation="lowdim"`` replaces the image with the stain
 elements' positions relative to the pad (x, y per element) and their wiped flags. That is
 privileged information the paper's agent does not have (it sees only the image): ``lowdim`` is
@@ -183,7 +184,7 @@ class SurfaceWiping(ControlledTask):
         # (pyramidal cones scale the contact regulariser by mu^2 (1 + mu^2) / 2; see WipingTool)
         self._arena.mjcf_model.option.cone = "elliptic"
         if self.observation == "image":
-            # cheap offscreen buffer for the agent's camera (FACTS.md: 4x multisampling x ~2)
+            # cheap offscreen buffer for the agent's camera (4x multisampling costs ~2x the render time)
             self._arena.mjcf_model.visual.quality.offsamples = 0
 
     DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
