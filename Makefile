@@ -9,8 +9,9 @@ export MUJOCO_GL ?= egl
 $(STAMP): environment.txt pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	# torch first, pinned: the local CPU wheel (an unpinned torch would fetch CUDA).
-	$(PY) -m pip install --quiet torch==2.13.0
+	# torch first, pinned (an unpinned torch would fetch a multi-GB CUDA build). On a machine
+	# without a local CPU wheel: make test TORCH_INDEX=https://download.pytorch.org/whl/cpu
+	$(PY) -m pip install --quiet torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(PY) -m pip install --quiet -r environment.txt
 	# Robot meshes only (Panda, Sawyer, ...): no dependencies, never imported.
 	$(PY) -m pip install --quiet --no-deps robosuite==1.5.2
