@@ -322,3 +322,31 @@ def test_an_uneven_batch_is_split_into_exactly_the_minibatches():
         PPO(PPOConfig.from_dict({"num_envs": 1, "rollout_steps": 20, "minibatches": 16}), env,
             env.episode_steps)
     env.close()
+
+
+def test_evaluate_warns_when_every_episode_starts_alike_and_records_portable_paths(tmp_path):
+    import warnings
+
+    ppo = {"num_envs": 1, "rollout_steps": 200, "epochs": 1, "minibatches": 2}
+    for noise, expect_warning in ((0.0, True), (0.02, False)):
+        out = tmp_path / f"noise{noise}"
+        train("path_following", "panda", "ee_medium", 0, 200, out, workers=0, ppo_options=ppo,
+              task_options={"start_noise": noise}, show_progress=False)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            table = evaluate(out / "checkpoint.pt", episodes=2)
+        said = [str(w.message) for w in caught if "same state" in str(w.message)]
+        assert bool(said) == expect_warning, said
+    assert table["checkpoint"].iloc[0] == str(out / "checkpoint.pt")  # outside the repo: as given
+    from vicesbook.experiments.provenance import _ROOT, portable_path
+    assert portable_path(_ROOT / "data" / "x.pt") == "data/x.pt"
+
+
+def test_a_checkpoint_of_another_format_gets_a_clear_error(tmp_path):
+    out = tmp_path / "t"
+    train("toy", steps=200, out=out, workers=0, show_progress=False,
+          ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1, "minibatches": 2})
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    del ckpt["obs_dim"]
+    with pytest.raises(ValueError, match="checkpoint format differs.*KeyError.*obs_dim"):
+        Policy(ckpt)

@@ -8,13 +8,14 @@ base frame, task state) has the same meaning on every arm, so a policy can be mo
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 
-from vicesbook.experiments.provenance import code_version
+from vicesbook.experiments.provenance import code_version, portable_path
 from vicesbook.experiments.train import load_checkpoint
 from vicesbook.rl.ppo import Agent, PPOConfig, RunningMeanStd
 from vicesbook.rl.workers import EnvSpec, flatten
@@ -25,11 +26,17 @@ class Policy:
 
     def __init__(self, checkpoint: str | Path | dict) -> None:
         ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
-        cfg = PPOConfig.from_dict(ckpt["ppo_config"])
-        self.config, self.env_spec = cfg, ckpt["env_spec"]
-        self.agent = Agent(ckpt["obs_dim"], ckpt["act_dim"], cfg.hidden, cfg.init_log_std,
-                           tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None)
-        self.agent.load_state_dict(ckpt["learner"]["agent"])
+        where = "the checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)
+        try:
+            cfg = PPOConfig.from_dict(ckpt["ppo_config"])
+            self.config, self.env_spec = cfg, ckpt["env_spec"]
+            self.agent = Agent(ckpt["obs_dim"], ckpt["act_dim"], cfg.hidden, cfg.init_log_std,
+                               tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None)
+            self.agent.load_state_dict(ckpt["learner"]["agent"])
+        except (KeyError, ValueError, RuntimeError) as e:
+            raise ValueError(f"{where} was written by a vicesbook whose checkpoint format differs "
+                             f"from this one (code version {ckpt.get('code_version', 'unknown')}): "
+                             f"{type(e).__name__}: {e}") from None
         self.agent.eval()
         self.obs_rms = RunningMeanStd((ckpt["obs_dim"],))
         self.obs_rms.load_state_dict(ckpt["learner"]["obs_rms"])
@@ -63,11 +70,12 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     spec["robot"] = robot or trained_on
     env_spec = EnvSpec(**spec)
     version = code_version()
-    rows = []
+    rows, starts = [], set()
     for episode in range(episodes):
         env = env_spec.make(seed=seed + episode)
         frames = [] if (video is not None and episode == 0) else None
         ts = env.reset()
+        starts.add(flatten(ts.observation)[0].round(12).tobytes())
         total = 0.0
         while not ts.last():
             ts = env.step(policy(ts.observation))
@@ -76,7 +84,7 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
                 frames.append(env.physics.render(360, 480, camera_id=env.task.video_camera))
         row = {"episode": episode, "seed": seed + episode, "return": total,
                "robot": env_spec.robot, "trained_on": trained_on, "task": env_spec.task,
-               "action_space": env_spec.action_space, "checkpoint": str(checkpoint),
+               "action_space": env_spec.action_space, "checkpoint": portable_path(checkpoint),
                "code_version": version}
         summary = getattr(getattr(env, "task", None), "episode_summary", None) or \
             getattr(env, "episode_summary", None)  # toy tasks have no composer task
@@ -86,4 +94,8 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
             from vicesbook.tasks.video import save_video
             save_video(frames, video)
         env.close()
+    if episodes > 1 and len(starts) == 1:
+        warnings.warn(f"all {episodes} evaluation episodes started from the same state (is the "
+                      f"task's start_noise 0?): their spread says nothing about robustness, and a "
+                      f"confidence interval over them is 0", stacklevel=2)
     return pd.DataFrame(rows)

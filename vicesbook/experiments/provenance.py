@@ -12,6 +12,15 @@ import vicesbook
 _ROOT = Path(vicesbook.__file__).resolve().parent.parent
 
 
+def portable_path(path: str | Path) -> str:
+    """``path`` relative to the repository root when it lies inside it (results must not record
+    one machine's folders), else unchanged."""
+    try:
+        return Path(path).resolve().relative_to(_ROOT).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def code_version() -> str:
     """``git`` commit of the vicesbook checkout (``+dirty`` with uncommitted changes outside
     ``data/``), or the package version when not run from a git checkout."""

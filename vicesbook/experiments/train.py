@@ -41,7 +41,7 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from vicesbook.experiments.provenance import code_version, software
+from vicesbook.experiments.provenance import code_version, portable_path, software
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
 
@@ -330,7 +330,7 @@ def branch(source: str | Path, out: str | Path, task_options: dict | None = None
     if steps is not None:
         cfg["total_steps"] = int(steps)
     ckpt = {**ckpt, "env_spec": spec, "ppo_config": cfg, "rows": [],
-            "branched_from": {"checkpoint": str(source), "iteration": done,
+            "branched_from": {"checkpoint": portable_path(source), "iteration": done,
                               "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
                               "code_version": ckpt.get("code_version")}}
     atomic_torch_save(ckpt, target)
