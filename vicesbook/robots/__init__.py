@@ -1,4 +1,5 @@
-"""Arms (Panda, Sawyer, IIWA, UR5e, Kinova3, Jaco, xArm7) under torque control, and the tools they carry."""
+"""Arms (Panda, Sawyer, IIWA, UR5e, Kinova3, Jaco, xArm7) under torque control, and their
+tools."""
 
 from vicesbook.robots.arm import INTEGRATOR, PHYSICS_TIMESTEP, Arm, free_space_model
 from vicesbook.robots.specs import ARMS, ArmSpec, arm_spec

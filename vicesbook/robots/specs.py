@@ -185,7 +185,8 @@ XARM7 = ArmSpec(
     xml="robots/xarm7/robot.xml",
     joints=tuple(f"joint{i}" for i in range(1, 8)),
     hand_body="right_hand",
-    home_qpos=(0.0, 0.0, 0.0, 0.39 * np.pi, 0.0, 0.39 * np.pi, 0.0),  # rad, robosuite XArm7.init_qpos
+    # rad, robosuite XArm7.init_qpos
+    home_qpos=(0.0, 0.0, 0.0, 0.39 * np.pi, 0.0, 0.39 * np.pi, 0.0),
     damping=(0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01),  # N m s/rad, robosuite XArm7.__init__ (forced)
     frictionloss=(1.0,) * 7,  # N m, robosuite MJCF (every joint 1)
     armature=ARMATURE,

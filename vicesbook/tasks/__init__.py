@@ -30,7 +30,8 @@ def make(task: str, robot: str = "panda", action_space: str = "vices", seed: int
 
     Args:
         task: ``path_following``, ``door`` or ``wiping``.
-        robot: ``panda`` or ``sawyer``.
+        robot: an arm name of ``vicesbook.robots.ARMS`` (``panda``, ``sawyer``, ``iiwa``, ``ur5e``,
+            ``kinova3``, ``jaco``, ``xarm7``).
         action_space: one of the eight action-space names.
         seed: seeds every random draw of the episode initialisations.
         **options: task options (see each task class), e.g. ``energy_penalty`` for path

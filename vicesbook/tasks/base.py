@@ -268,7 +268,8 @@ class ControlledTask(composer.Task):
     optionally ``_should_terminate``.
 
     Args:
-        robot: ``panda`` or ``sawyer``.
+        robot: an arm name of ``vicesbook.robots.ARMS`` (``panda``, ``sawyer``, ``iiwa``, ``ur5e``,
+            ``kinova3``, ``jaco``, ``xarm7``).
         action_space: one of the eight action-space names.
         tool: the tool to mount (``closed_gripper``, ``wiping_tool``) or None.
         time_limit: episode length, s.
