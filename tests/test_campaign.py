@@ -248,3 +248,28 @@ def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(t
         states = status_table(plan).set_index("item")["state"]
         assert states[others[0].id] == expected
     assert states["phase1/door/vices/s0"] == "pending"  # other tasks are never gated
+
+
+def test_vices_path_following_evaluation_writes_the_trace_and_claim_10s_statistic(tmp_path):
+    from vicesbook.experiments.campaign import execute_item
+
+    plan = _plan(tmp_path, """
+[phase1]
+tasks = ["path_following"]
+action_spaces = ["vices"]
+steps = 200
+profile = "paper"
+[transfer]
+robots = ["panda"]
+episodes = 2
+phases = ["phase1"]
+""".replace("num_envs = 1\nrollout_steps = 100", "num_envs = 1\nrollout_steps = 200"),
+                 seeds="[0]")
+    plan.data["ppo"]["rollout_steps"] = 200
+    assert execute_item(plan, "phase1/path_following/vices/s0") == "done"
+    assert execute_item(plan, "eval:phase1/path_following/vices/s0:panda") == "done"
+    run_dir = plan.runs_dir / "phase1" / "path_following" / "vices" / "s0"
+    trace = pd.read_csv(run_dir / "trace_panda.csv")
+    assert set(trace["episode"]) == {0, 1} and "stiffness_2" in trace
+    rise = json.loads((run_dir / "stiffness_rise.json").read_text())
+    assert rise["unit"] == "1/s^2" and rise["episodes"] == 2  # value: None if no hit had a next

@@ -350,3 +350,32 @@ def test_a_checkpoint_of_another_format_gets_a_clear_error(tmp_path):
     del ckpt["obs_dim"]
     with pytest.raises(ValueError, match="checkpoint format differs.*KeyError.*obs_dim"):
         Policy(ckpt)
+
+
+def test_stiffness_rise_on_a_constructed_trace():
+    from vicesbook.experiments.evaluate import stiffness_rise
+    from vicesbook.tasks.path_following import VIA_OFFSETS
+
+    # via-points: (0, .15, .1) -> (0, .15, -.1) is along z (axis 2), then y (1), then z (2)
+    steps = np.arange(60)
+    n_hit = np.searchsorted([10, 25, 40, 55], steps, side="right")  # hits at steps 10, 25, 40, 55
+    k = np.full((60, 3), 100.0)
+    k[11:21, 2] = 200.0   # after hit 1 (step 10): z up by 100
+    k[26:36, 1] = 50.0    # after hit 2 (step 25): y down by 50
+    k[41:51, 2] = 130.0   # after hit 3 (step 40): z up by 30; the 4th hit has no next point
+    trace = pd.DataFrame({"episode": 0, "step": steps, "n_hit": n_hit,
+                          **{f"stiffness_{i}": k[:, i] for i in range(3)}})
+    assert stiffness_rise(trace, VIA_OFFSETS) == pytest.approx((100 - 50 + 30) / 3)
+    assert np.isnan(stiffness_rise(trace.assign(n_hit=0), VIA_OFFSETS))
+
+
+def test_evaluate_trace_decodes_the_actions_of_a_vices_policy(tmp_path):
+    out = tmp_path / "v"
+    train("path_following", "panda", "vices", 0, 200, out, workers=0, show_progress=False,
+          ppo_options={"num_envs": 1, "rollout_steps": 200, "epochs": 1, "minibatches": 2})
+    table, trace = evaluate(out / "checkpoint.pt", episodes=1, trace=True)
+    assert len(trace) == int(table["steps"].iloc[0]) == 200
+    k = trace[[f"stiffness_{i}" for i in range(6)]].to_numpy()
+    assert np.all((k >= 10.0 - 1e-9) & (k <= 300.0 + 1e-9))  # decoded into VICES's range
+    assert {"delta_pos_0", "damping_ratio_5", "ee_pos_2", "n_hit", "reward"} <= set(trace)
+    np.testing.assert_allclose(trace["reward"].sum(), table["return"].iloc[0])

@@ -397,8 +397,23 @@ def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str
     rates = measured_rates(plan)
     if item.kind == "eval":
         tr = plan.data.get("transfer", {})
-        table = evaluate(run_dir / "checkpoint.pt", robot=item.robot,
-                         episodes=int(tr.get("episodes", 20)), seed=int(tr.get("seed", 10_000)))
+        # vices on path following: also the per-step trace, for claim 10 (paper Fig. 4)
+        traced = item.task == "path_following" and item.action_space == "vices"
+        result = evaluate(run_dir / "checkpoint.pt", robot=item.robot,
+                          episodes=int(tr.get("episodes", 20)), seed=int(tr.get("seed", 10_000)),
+                          trace=traced)
+        table = result[0] if traced else result
+        if traced:
+            from vicesbook.experiments.evaluate import stiffness_rise
+            from vicesbook.tasks.path_following import VIA_OFFSETS
+            steps = result[1]
+            _atomic_write(run_dir / f"trace_{item.robot}.csv", steps.to_csv(index=False))
+            if item.robot == "panda":
+                value = stiffness_rise(steps, VIA_OFFSETS)
+                _atomic_write(run_dir / "stiffness_rise.json", json.dumps(
+                    {"value": value if np.isfinite(value) else None, "unit": "1/s^2",
+                     "window_steps": 10, "episodes": int(steps["episode"].nunique()),
+                     "plan_digest": plan.digest}))
         table.insert(0, "phase", item.phase)
         table.insert(1, "run", item.run_id)
         table["train_seed"] = item.seed
@@ -725,7 +740,7 @@ def run_values(data: _Data, statistic: str, phase: str, task: str, space: str,
         for seed in data.plan.seeds:
             path = data.plan.runs_dir / phase / task / space / f"s{seed}" / "stiffness_rise.json"
             value = _read_json(path)
-            if value is not None:
+            if value is not None and value.get("value") is not None:
                 out[seed] = float(value["value"])
         return out
     raise ValueError(f"unknown statistic {statistic!r}")

@@ -51,13 +51,56 @@ class Policy:
         return np.clip(mean[0].numpy().astype(np.float64), -1.0, 1.0)
 
 
+def _trace_row(env, episode: int, step: int, action: np.ndarray, ts) -> dict:
+    """One control step of an episode: the decoded action (physical values per field and axis),
+    the task-frame tool position, the task's progress and the step's reward and peak force."""
+    row = {"episode": episode, "step": step, "reward": float(ts.reward)}
+    task = getattr(env, "task", None)
+    space = getattr(getattr(task, "controller", None), "space", None)
+    if space is not None:
+        for name, value in space.decode(action).items():
+            for i, v in enumerate(np.atleast_1d(value)):
+                row[f"{name}_{i}"] = float(v)
+    if "ee_pos" in ts.observation:
+        row.update({f"ee_pos_{i}": float(v) for i, v in enumerate(ts.observation["ee_pos"])})
+    if hasattr(task, "n_hit"):
+        row["n_hit"] = int(task.n_hit)
+    if hasattr(task, "step_force_max"):
+        row["force_max"] = float(task.step_force_max)
+    return row
+
+
+def stiffness_rise(trace: pd.DataFrame, via_offsets: np.ndarray, window: int = 10) -> float:
+    """Claim 10's statistic (paper Fig. 4): after each via-point hit, how much the commanded
+    stiffness rises on the task-frame axis along which the next via-point lies (the larger
+    ``|component|`` of next - current), 1/s^2: the mean stiffness on that axis over the
+    ``window`` control steps after the hit minus the mean over the ``window`` steps up to it,
+    averaged over every hit with a next via-point in every episode. NaN without such hits.
+
+    ``trace`` needs the columns ``episode``, ``step``, ``n_hit`` and ``stiffness_0..2`` (a
+    :func:`evaluate` trace of a ``vices`` policy)."""
+    rises = []
+    for _, ep in trace.sort_values(["episode", "step"]).groupby("episode"):
+        hits = ep["n_hit"].to_numpy()
+        for t in np.flatnonzero(np.diff(hits, prepend=0) > 0):
+            h = int(hits[t])  # via-points passed after step t; the next one is via_offsets[h]
+            if h >= len(via_offsets) or t + 1 >= len(ep):
+                continue
+            axis = int(np.argmax(np.abs(via_offsets[h] - via_offsets[h - 1])))
+            k = ep[f"stiffness_{axis}"].to_numpy()
+            before, after = k[max(0, t - window + 1):t + 1], k[t + 1:t + 1 + window]
+            rises.append(after.mean() - before.mean())
+    return float(np.mean(rises)) if rises else float("nan")
+
+
 def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 20,
              seed: int = 10_000, video: str | Path | None = None,
-             action_space: str | None = None) -> pd.DataFrame:
+             action_space: str | None = None, trace: bool = False):
     """Per-episode success, return, energy, force for a checkpoint on ``robot``.
 
     ``action_space``, if given, must equal the checkpoint's (a policy only makes sense in the
-    action space it was trained in): a mismatch is an error naming both.
+    action space it was trained in): a mismatch is an error naming both. ``trace=True`` also
+    returns a per-step table (see :func:`_trace_row`): ``(episodes_table, trace_table)``.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -70,16 +113,21 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     spec["robot"] = robot or trained_on
     env_spec = EnvSpec(**spec)
     version = code_version()
-    rows, starts = [], set()
+    rows, starts, steps = [], set(), []
     for episode in range(episodes):
         env = env_spec.make(seed=seed + episode)
         frames = [] if (video is not None and episode == 0) else None
         ts = env.reset()
         starts.add(flatten(ts.observation)[0].round(12).tobytes())
         total = 0.0
+        step = 0
         while not ts.last():
-            ts = env.step(policy(ts.observation))
+            action = policy(ts.observation)
+            ts = env.step(action)
             total += ts.reward
+            if trace:
+                steps.append(_trace_row(env, episode, step, action, ts))
+            step += 1
             if frames is not None:
                 frames.append(env.physics.render(360, 480, camera_id=env.task.video_camera))
         row = {"episode": episode, "seed": seed + episode, "return": total,
@@ -98,4 +146,6 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
         warnings.warn(f"all {episodes} evaluation episodes started from the same state (is the "
                       f"task's start_noise 0?): their spread says nothing about robustness, and a "
                       f"confidence interval over them is 0", stacklevel=2)
+    if trace:
+        return pd.DataFrame(rows), pd.DataFrame(steps)
     return pd.DataFrame(rows)
