@@ -184,11 +184,18 @@ def gate(plan: Plan, item: Item) -> tuple[bool, str]:
 
 
 def eval_items(plan: Plan, run: Item) -> list[Item]:
-    tr = plan.data.get("transfer", {})
-    if run.phase not in tr.get("phases", ["phase1", "phase2", "ablation"]):
-        return []
+    """The evaluations of a run: ``[transfer]`` robots (Panda and Sawyer), then the
+    ``[transfer_matrix]`` robots (the other arms, beyond the paper) for its phases."""
+    robots: list[str] = []
+    for section, default_phases in (("transfer", ["phase1", "phase2", "ablation"]),
+                                    ("transfer_matrix", [])):
+        tr = plan.data.get(section, {})
+        if run.phase in tr.get("phases", default_phases):
+            robots += [r for r in tr.get("robots", []) if r not in robots]
+    if "transfer" not in plan.data and run.phase in ("phase1", "phase2", "ablation"):
+        robots = ["panda", "sawyer"] + robots
     return [Item("eval", run.phase, run.task, run.action_space, run.seed, robot=robot,
-                 profile=run.profile) for robot in tr.get("robots", ["panda", "sawyer"])]
+                 profile=run.profile) for robot in robots]
 
 
 def work_items(plan: Plan) -> list[Item]:
