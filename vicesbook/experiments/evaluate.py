@@ -2,8 +2,8 @@
 
 ``evaluate(checkpoint, robot="sawyer")`` builds the checkpoint's task and action space on the
 given robot and runs the policy's mean action (deterministic) for ``episodes`` episodes, each
-from a different seeded start. The observation (end-effector pose and velocity in the robot's
-base frame, task state) has the same meaning on every arm, so a policy can be moved unchanged.
+from a different seeded start. The observation (end-effector pose and velocity in the task
+frame, task state) has the same meaning on every arm, so a policy can be moved unchanged.
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ Meters every task reports (``task.meters``, reset each episode):
 
 * ``energy``: time integral of sum_i |tau_i| over the episode, N m s; the paper's proxy for
   electric energy (motor current, hence power, proportional to torque), gravity compensation
-  included (a Panda holding still at home costs ~0.84 N m s per control step).
+  included (a Panda holding still at home costs sum_i |g_i(q_home)| x 50 ms = 1.75 N m s per
+  control step without a tool, 2.04 with the door's gripper).
 * ``energy_above_gravity``: time integral of sum_i |tau_i - h_i(q, qdot)|, N m s, with h MuJoCo's
   bias torques (``qfrc_bias``: gravity + Coriolis/centrifugal) at the state the torque was
   computed from. At rest h is exactly the gravity torque, so holding still costs 0: what is left

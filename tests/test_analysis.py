@@ -1,0 +1,187 @@
+"""Analysis helpers of notebooks 03-06, on small tables whose answers are worked out by hand."""
+
+import math
+import os
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vicesbook.experiments import analysis
+from vicesbook.experiments.campaign import PLAN_PATH, load_plan, regenerate_tables
+
+
+def _curves(values_per_seed, task="door", space="vices", phase="phase1", step=100):
+    rows = []
+    for seed, values in enumerate(values_per_seed):
+        for i, v in enumerate(values):
+            rows.append({"phase": phase, "task": task, "action_space": space, "seed": seed,
+                         "env_steps": (i + 1) * step, "episode/success": v})
+    return pd.DataFrame(rows)
+
+
+def test_ci_of_identical_seeds_is_a_point():
+    ci = analysis.curves_with_ci(_curves([[0.2, 0.4, 0.6]] * 3), "episode/success")
+    assert list(ci["n"]) == [3, 3, 3]
+    np.testing.assert_allclose(ci["mean"], [0.2, 0.4, 0.6])
+    np.testing.assert_allclose(ci["ci_low"], ci["mean"])
+    np.testing.assert_allclose(ci["ci_high"], ci["mean"])
+
+
+def test_ci_of_two_seeds_spans_them_and_n_falls_where_a_run_stops():
+    # seeds 0 and 1 at the first step: bootstrap means are 0, 0.5 or 1 (p = 1/4, 1/2, 1/4),
+    # so the 2.5 % and 97.5 % quantiles are 0 and 1; seed 1 stops after one iteration
+    ci = analysis.curves_with_ci(_curves([[0.0, 0.5], [1.0]]), "episode/success")
+    first, second = ci.iloc[0], ci.iloc[1]
+    assert (first["mean"], first["ci_low"], first["ci_high"], first["n"]) == (0.5, 0.0, 1.0, 2)
+    assert (second["mean"], second["ci_low"], second["ci_high"], second["n"]) == (0.5, 0.5, 0.5, 1)
+
+
+def test_smoothing_is_a_rolling_mean_per_seed():
+    ci = analysis.curves_with_ci(_curves([[0.0, 1.0, 0.0]]), "episode/success", smooth=2)
+    np.testing.assert_allclose(ci["mean"], [0.0, 0.5, 0.5])
+
+
+def test_steps_to_threshold_of_a_known_curve():
+    curve = _curves([[0.0, 0.2, 0.6, 0.9, 1.0, 1.0]])
+    # rolling means over 2: nan, 0.1, 0.4, 0.75, 0.95, 1.0 -> first >= 0.9 at the 5th: 500 steps
+    assert analysis.steps_to_threshold(curve, "episode/success", 0.9, window=2) == 500
+    # window 1: the raw curve reaches 0.9 at the 4th iteration
+    assert analysis.steps_to_threshold(curve, "episode/success", 0.9, window=1) == 400
+    assert analysis.steps_to_threshold(curve, "episode/success", 1.01, window=2) == math.inf
+
+
+def test_threshold_table_counts_finished_misses_as_never_and_leaves_running_ones_out():
+    curves = _curves([[0.95, 0.95, 0.95], [0.0, 0.0, 0.0], [0.1, 0.1, 0.1]], task="door")
+    # seed 0 reaches 0.9 at 100 steps (window 1); seed 1 finished without; seed 2 still training
+    table = analysis.threshold_table(curves, thresholds={"door": 0.9}, window=1,
+                                     finished={"phase1/door/vices/s0", "phase1/door/vices/s1"})
+    row = table.iloc[0]
+    assert row["reached"] == "1/2"
+    assert row["steps_mean"] == math.inf
+    np.testing.assert_allclose(row["final_mean"], (0.95 + 0.0 + 0.1) / 3)
+    assert row["n_seeds"] == 3
+
+
+def _evals(cells):
+    """cells: {(phase, robot, seed): [success per episode]} -> an evaluations table."""
+    rows = []
+    for (phase, robot, seed), values in cells.items():
+        for e, v in enumerate(values):
+            rows.append({"phase": phase, "task": "path_following", "action_space": "vices",
+                         "robot": robot, "train_seed": seed, "episode": e, "success": v,
+                         "energy": 100.0 * (seed + 1) * (0.8 if phase == "phase2" else 1.0)})
+    return pd.DataFrame(rows)
+
+
+def test_transfer_table_range_over_seeds():
+    ev = _evals({("phase1", "panda", 0): [1.0, 1.0], ("phase1", "panda", 1): [0.5, 0.5],
+                 ("phase1", "sawyer", 0): [0.0, 1.0], ("phase1", "sawyer", 1): [0.25, 0.25]})
+    t = analysis.transfer_table(ev).set_index("robot")
+    assert t.loc["panda", ["mean", "low", "high"]].tolist() == [0.75, 0.5, 1.0]
+    assert t.loc["sawyer", ["mean", "low", "high"]].tolist() == [0.375, 0.25, 0.5]
+    assert t.loc["panda", "n_seeds"] == 2 and t.loc["panda", "episodes"] == 4
+
+
+def test_energy_phase_table_relative_change():
+    # energy 100 -> 80 (seed 0) and 200 -> 160 (seed 1): -20 % each; seed 2 only in phase 1
+    ev = _evals({("phase1", "panda", 0): [1.0], ("phase1", "panda", 1): [1.0],
+                 ("phase1", "panda", 2): [1.0], ("phase2", "panda", 0): [1.0],
+                 ("phase2", "panda", 1): [0.5]})
+    row = analysis.energy_phase_table(ev).iloc[0]
+    np.testing.assert_allclose([row["energy_change"], row["change_ci_low"], row["change_ci_high"]],
+                               [-0.2, -0.2, -0.2])
+    assert (row["n_seeds_before"], row["n_seeds_both"]) == (3, 2)
+    np.testing.assert_allclose(row["energy_after"], 120.0)
+    np.testing.assert_allclose(row["success_after"], 0.75)
+
+
+def test_stiffness_rise_on_the_next_via_points_axis():
+    from vicesbook.tasks.path_following import VIA_OFFSETS
+    n = 40
+    trace = pd.DataFrame({"kp_x": np.full(n, 50.0), "kp_y": np.full(n, 80.0),
+                          "kp_z": np.full(n, 100.0), "hits": np.zeros(n, int)})
+    # via-point 0 hit at step 10: the next (1) lies along z (dz = -0.2 m); kp_z 100 -> 200
+    trace.loc[10, "hits"] = 1
+    trace.loc[11:, "kp_z"] = 200.0
+    assert analysis.stiffness_rise(trace, VIA_OFFSETS, window=5) == pytest.approx(100.0)
+    # via-point 1 hit at step 25: the next (2) lies along y (dy = -0.3 m); kp_y 80 -> 20
+    trace.loc[25, "hits"] = 1
+    trace.loc[26:, "kp_y"] = 20.0
+    assert analysis.stiffness_rise(trace, VIA_OFFSETS, window=5) == pytest.approx((100 - 60) / 2)
+    # the last via-point has no next one: it adds nothing
+    trace.loc[30, "hits"] = 2
+    trace.loc[31:, "kp_z"] = 0.0
+    value = analysis.stiffness_rise(trace, VIA_OFFSETS, window=5)
+    assert value == pytest.approx((100 - 60 + (0.0 - 200.0)) / 3)
+    assert math.isnan(analysis.stiffness_rise(trace.assign(hits=0), VIA_OFFSETS))
+
+
+def test_overlay_stiffness_bar_heights():
+    frame = np.full((90, 60, 3), 255, np.uint8)
+    out = analysis.overlay_stiffness(frame, np.array([300.0, 150.0, 0.0]), kp_max=300.0)
+    assert frame.min() == 255  # the input is not changed
+    full = 90 // 3
+    x_bar = out[90 - 4 - full:90 - 4, 4]
+    assert (x_bar == [220, 50, 50]).all()  # full stiffness: the whole bar
+    y_col = out[:, 4 + 9]
+    assert (y_col == [50, 180, 50]).all(axis=1).sum() == 15  # half the bar
+    assert not (out[:, 4 + 18] == [50, 90, 220]).all(axis=1).any()  # zero: no bar
+
+
+def _campaign_copy(tmp_path, runs):
+    """A campaign folder with the real plan and fake run directories {run_id: metrics rows}."""
+    shutil.copy(PLAN_PATH, tmp_path / "plan.toml")
+    for run_id, values in runs.items():
+        phase, task, space, seed = run_id.split("/")
+        d = tmp_path / "runs" / phase / task / space / seed
+        d.mkdir(parents=True)
+        pd.DataFrame({"iteration": range(1, len(values) + 1),
+                      "env_steps": [4000 * (i + 1) for i in range(len(values))],
+                      "episode/success": values, "episode/return": values,
+                      "task": task, "robot": "panda", "action_space": space,
+                      "seed": int(seed[1:])}).to_csv(d / "metrics.csv", index=False)
+    return tmp_path
+
+
+def test_load_campaign_tables_rebuilds_when_stale_and_reads_fresh_csvs(tmp_path):
+    root = _campaign_copy(tmp_path, {"phase1/door/vices/s0": [0.1, 0.5, 0.9]})
+    tables = analysis.load_campaign_tables(root)
+    assert tables.source == "runs"  # no CSVs yet: rebuilt in memory, nothing written
+    assert not (root / "curves.csv").exists()
+    assert list(tables.curves["episode/success"]) == [0.1, 0.5, 0.9]
+    assert tables.evaluations.empty
+    regenerate_tables(load_plan(root / "plan.toml", root))
+    assert analysis.tables_are_fresh(root)
+    assert analysis.load_campaign_tables(root).source == "csv"
+    metrics = root / "runs/phase1/door/vices/s0/metrics.csv"
+    later = (root / "curves.csv").stat().st_mtime + 10
+    os.utime(metrics, (later, later))  # the run moved on after the tables were written
+    assert not analysis.tables_are_fresh(root)
+    assert analysis.load_campaign_tables(root).source == "runs"
+
+
+def test_find_run_prefers_a_finished_run(tmp_path):
+    root = _campaign_copy(tmp_path, {"phase1/door/vices/s0": [0.1, 0.2],
+                                     "phase1/door/vices/s1": [0.1, 0.2, 0.3]})
+    plan = load_plan(root / "plan.toml", root)
+    assert analysis.find_run(plan, "phase1", "door", "vices") is None  # no checkpoints
+    for s in ("s0", "s1"):
+        (root / f"runs/phase1/door/vices/{s}/checkpoint.pt").write_bytes(b"")
+    path, label = analysis.find_run(plan, "phase1", "door", "vices")
+    assert path.name == "s1" and "12,000 env steps" in label and "partial" in label
+    (root / "runs/phase1/door/vices/s0/done.json").write_text("{}")
+    path, label = analysis.find_run(plan, "phase1", "door", "vices")
+    assert path.name == "s0" and "finished" in label
+
+
+def test_policy_trace_decodes_the_vices_gains():
+    from vicesbook.tasks import make
+    from vicesbook.tasks.path_following import scripted_policy
+    env = make("path_following", "panda", "vices", seed=0)
+    trace = analysis.policy_trace(lambda obs: scripted_policy(env), env, max_steps=30)
+    assert len(trace) == 30
+    np.testing.assert_allclose(trace[["kp_x", "kp_y", "kp_z"]], 150.0)  # the scripted gains
+    np.testing.assert_allclose(trace["kp_dx_y"], 150.0 * trace["dx_y"])
+    assert trace["hits"].sum() == env.task.n_hit >= 1  # it reaches the first via-point

@@ -1,0 +1,518 @@
+"""Loading, aggregation and plotting of the campaign's results, shared by notebooks 03-06.
+
+Every number here is computed from ``data/campaign/`` (or from a run a notebook starts), and every
+figure says its n. The conventions follow :mod:`vicesbook.experiments.campaign`:
+
+* a *run* is one ``phase / task / action_space / seed``; per run a statistic gives one number;
+* across seeds the value is the mean with a percentile-bootstrap 95 % CI over seeds
+  (:func:`vicesbook.experiments.campaign.bootstrap_ci`: seeds resampled with replacement; the
+  CI of identical seeds, or of one seed, is that value);
+* steps-to-threshold is the campaign's ``steps_to_level``: the env steps at which the rolling
+  mean over ``window`` iterations of a training curve first reaches the level (inf if never).
+
+Loading: :func:`load_campaign_tables` reads ``runs.csv``, ``curves.csv``, ``evaluations.csv``,
+``findings.csv`` and ``findings_values.csv`` when they are newer than every run file, and
+otherwise rebuilds them *in memory* from the run directories (nothing is written).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import pandas as pd
+
+from vicesbook.experiments.campaign import CAMPAIGN_DIR, Plan, bootstrap_ci, load_plan
+
+SPACES = ("joint_torque", "joint_velocity", "joint_position", "joint_impedance",
+          "ee_low", "ee_medium", "ee_high", "vices")  # the paper's order; labels of every plot
+TASKS = ("path_following", "door", "wiping")
+PAYLOAD = 40.0  # N, the robot's payload (paper section V; vicesbook.tasks.base.PAYLOAD)
+# Success levels of the steps-to-threshold tables: door 0.9 and wiping 0.5 are the plan's claims
+# 4 and 7 (data/campaign/plan.toml); path following: 0.95 of the via-points, claim 1's level.
+THRESHOLDS = {"path_following": 0.95, "door": 0.9, "wiping": 0.5}
+TABLES = ("runs", "curves", "evaluations", "findings", "findings_values")
+RUN_FILES = ("metrics.csv", "done.json", "skipped.json", "failed.json", "eval_*.csv",
+             "failed_eval_*.json", "stiffness_rise.json")
+
+
+# -- loading ----------------------------------------------------------------------------------
+@dataclass
+class CampaignTables:
+    """The campaign's tables (DataFrames, empty when there is nothing yet) and where they came
+    from: ``source`` is ``"csv"`` (the committed tables were fresh) or ``"runs"`` (rebuilt in
+    memory from the run directories)."""
+
+    runs: pd.DataFrame
+    curves: pd.DataFrame
+    evaluations: pd.DataFrame
+    findings: pd.DataFrame
+    findings_values: pd.DataFrame
+    plan: Plan
+    source: str
+
+    def describe(self) -> str:
+        """One line: how many runs have curves, are finished, are evaluated."""
+        r = self.runs
+        with_curves = 0 if self.curves.empty else self.curves["run"].nunique()
+        done = int((r["state"] == "done").sum()) if "state" in r else 0
+        evaluated = 0 if self.evaluations.empty else self.evaluations["run"].nunique()
+        return (f"campaign tables ({self.source}): {len(r)} planned runs, {with_curves} with "
+                f"training curves, {done} finished, {evaluated} evaluated")
+
+
+def _newest_run_file(runs_dir: Path) -> float:
+    newest = 0.0
+    for pattern in RUN_FILES:
+        for path in runs_dir.glob(f"*/*/*/s*/{pattern}"):
+            newest = max(newest, path.stat().st_mtime)
+    return newest
+
+
+def tables_are_fresh(root: str | Path | None = None) -> bool:
+    """Whether every table CSV exists and is newer than the plan and every run file."""
+    root = Path(root) if root else CAMPAIGN_DIR
+    paths = [root / f"{name}.csv" for name in TABLES]
+    if not all(p.exists() for p in paths):
+        return False
+    oldest = min(p.stat().st_mtime for p in paths)
+    plan = load_plan(root / "plan.toml", root)
+    return oldest >= max(_newest_run_file(plan.runs_dir), (root / "plan.toml").stat().st_mtime)
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame()
+
+
+def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = None
+                         ) -> CampaignTables:
+    """The campaign's five tables, from ``root`` (default ``data/campaign``).
+
+    ``rebuild``: None reads the CSVs if :func:`tables_are_fresh`, else rebuilds them in memory
+    from the run directories (the same functions ``campaign tables`` uses, nothing written);
+    True always rebuilds; False always reads the CSVs (error if one is missing). The
+    environment variable ``VICESBOOK_CAMPAIGN`` names another campaign folder (a copy, or a
+    cluster's results) for the notebooks.
+    """
+    from vicesbook.experiments import campaign
+    root = Path(root or os.environ.get("VICESBOOK_CAMPAIGN") or CAMPAIGN_DIR)
+    plan = load_plan(root / "plan.toml", root)
+    if rebuild is None:
+        rebuild = not tables_are_fresh(root)
+    if not rebuild:
+        t = {name: _read_csv(root / f"{name}.csv") for name in TABLES}
+        return CampaignTables(**t, plan=plan, source="csv")
+    claims, values = campaign.findings(plan)
+    return CampaignTables(campaign.runs_table(plan), campaign.curves_table(plan),
+                          campaign.evaluations_table(plan), claims, values, plan, "runs")
+
+
+def no_data(what: str) -> None:
+    """Print the standard message of a cell whose data has not arrived yet."""
+    print(f"No data yet: {what}. This cell fills in as the campaign (data/campaign/) runs; "
+          "re-run the notebook later.")
+
+
+# -- aggregation over seeds --------------------------------------------------------------------
+def select(table: pd.DataFrame, **equal) -> pd.DataFrame:
+    """Rows of ``table`` whose columns equal the given values (a missing column: no rows)."""
+    if table.empty:
+        return table
+    mask = np.ones(len(table), bool)
+    for col, value in equal.items():
+        if col not in table:
+            return table.iloc[:0]
+        mask &= (table[col] == value).to_numpy()
+    return table[mask]
+
+
+def seed_ci(values: Iterable[float], confidence: float = 0.95, samples: int = 10_000,
+            seed: int = 0) -> dict:
+    """``{mean, ci_low, ci_high, n}`` of per-seed values (the campaign's bootstrap)."""
+    with np.errstate(invalid="ignore"):  # inf values (never reached): mean inf, CI inf/nan
+        mean, lo, hi, n = bootstrap_ci(list(values), confidence, samples, seed)
+    return {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
+
+
+def curves_with_ci(curves: pd.DataFrame, column: str, by: tuple[str, ...] = ("task",
+                   "action_space"), x: str = "env_steps", smooth: int = 1,
+                   confidence: float = 0.95, samples: int = 2_000) -> pd.DataFrame:
+    """Mean and bootstrap CI over seeds of a training curve, at every ``x``.
+
+    ``curves``: one row per run and iteration (``curves.csv``: columns ``by``, ``seed``, ``x``,
+    ``column``). Each seed's curve is first smoothed by a rolling mean over ``smooth``
+    iterations. Returns one row per group and ``x``: the ``by`` columns, ``x``, ``mean``,
+    ``ci_low``, ``ci_high`` and ``n`` (seeds with a value there: runs still training stop
+    early, so n can fall along the curve).
+    """
+    cols = [*by, "seed", x, column]
+    if curves.empty or column not in curves:
+        return pd.DataFrame(columns=[*by, x, "mean", "ci_low", "ci_high", "n"])
+    data = curves[cols].dropna(subset=[column]).sort_values([*by, "seed", x]).copy()
+    data["value"] = data.groupby([*by, "seed"])[column].transform(
+        lambda s: s.rolling(smooth, min_periods=1).mean())
+    rows = []
+    for key, g in data.groupby([*by, x], sort=True):
+        rows.append({**dict(zip([*by, x], key)),
+                     **seed_ci(g["value"], confidence, samples)})
+    return pd.DataFrame(rows)
+
+
+def steps_to_threshold(curve: pd.DataFrame, column: str, level: float, window: int = 5,
+                       x: str = "env_steps") -> float:
+    """Env steps at which the rolling mean over ``window`` iterations of one run's ``column``
+    first reaches ``level`` (the campaign's ``steps_to_level``); inf if it never does."""
+    g = curve.sort_values(x)
+    smooth = g[column].rolling(window, min_periods=window).mean().to_numpy()
+    hit = np.flatnonzero(smooth >= level)
+    return float(g[x].iloc[hit[0]]) if hit.size else math.inf
+
+
+def threshold_table(curves: pd.DataFrame, evaluations: pd.DataFrame | None = None,
+                    column: str = "episode/success", thresholds: dict | None = None,
+                    window: int = 5, final_window: int = 10, phase: str = "phase1",
+                    finished: Iterable[str] = ()) -> pd.DataFrame:
+    """Per task and action space: steps to reach the task's success threshold, final training
+    success and (if evaluated) Panda evaluation success, each with its bootstrap CI over seeds.
+
+    ``finished``: ids of finished runs; a run that is still training and has not reached the
+    threshold is left out of the steps statistic (it may still get there), a finished one that
+    never did counts as inf. Columns: ``steps_*`` (mean / ci_low / ci_high), ``reached`` (seeds
+    that reached the level / seeds counted), ``final_*`` (mean over the last ``final_window``
+    iterations), ``eval_*`` (mean per-episode success of the Panda evaluation) and their ``n``.
+    """
+    thresholds = thresholds or THRESHOLDS
+    finished = set(finished)
+    curves = select(curves, phase=phase) if "phase" in curves else curves
+    rows = []
+    if curves.empty:
+        return pd.DataFrame()
+    for (task, space), g in curves.groupby(["task", "action_space"]):
+        level = thresholds.get(task, 0.9)
+        steps, final = [], []
+        for seed, run in g.groupby("seed"):
+            s = steps_to_threshold(run, column, level, window)
+            run_id = f"{phase}/{task}/{space}/s{int(seed)}"
+            if math.isfinite(s) or run_id in finished:
+                steps.append(s)
+            final.append(float(run.sort_values("env_steps")[column].tail(final_window).mean()))
+        st, fi = seed_ci(steps), seed_ci(final)
+        row = {"task": task, "action_space": space, "level": level,
+               "steps_mean": st["mean"], "steps_ci_low": st["ci_low"],
+               "steps_ci_high": st["ci_high"],
+               "reached": f"{sum(math.isfinite(v) for v in steps)}/{len(steps)}",
+               "final_mean": fi["mean"], "final_ci_low": fi["ci_low"],
+               "final_ci_high": fi["ci_high"], "n_seeds": fi["n"]}
+        if evaluations is not None and not evaluations.empty:
+            ev = select(evaluations, phase=phase, task=task, action_space=space, robot="panda")
+            e = seed_ci(ev.groupby("train_seed")["success"].mean()) if not ev.empty else \
+                seed_ci([])
+            row.update(eval_mean=e["mean"], eval_ci_low=e["ci_low"], eval_ci_high=e["ci_high"],
+                       eval_n_seeds=e["n"], eval_episodes=len(ev))
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    out["action_space"] = pd.Categorical(out["action_space"], SPACES, ordered=True)
+    return out.sort_values(["task", "action_space"]).reset_index(drop=True)
+
+
+def per_seed(evaluations: pd.DataFrame, value: str, by: tuple[str, ...] = ("phase", "task",
+             "action_space", "robot")) -> pd.DataFrame:
+    """Per run (``by`` + ``train_seed``): the mean of ``value`` over its evaluation episodes
+    and the number of episodes."""
+    if evaluations.empty or value not in evaluations:
+        return pd.DataFrame(columns=[*by, "train_seed", value, "episodes"])
+    g = evaluations.groupby([*by, "train_seed"])[value]
+    return pd.concat([g.mean(), g.size().rename("episodes")], axis=1).reset_index()
+
+
+def transfer_table(evaluations: pd.DataFrame, value: str = "success",
+                   phase: str = "phase1") -> pd.DataFrame:
+    """Per task, action space and robot: the mean over seeds of each run's mean ``value``, the
+    range over seeds (``low``, ``high``: min and max), ``n_seeds`` and ``episodes``."""
+    runs = per_seed(select(evaluations, phase=phase), value)
+    if runs.empty:
+        return pd.DataFrame(columns=["task", "action_space", "robot", "mean", "low", "high",
+                                     "n_seeds", "episodes"])
+    agg = runs.groupby(["task", "action_space", "robot"]).agg(
+        mean=(value, "mean"), low=(value, "min"), high=(value, "max"),
+        n_seeds=("train_seed", "nunique"), episodes=("episodes", "sum")).reset_index()
+    return agg
+
+
+def energy_phase_table(evaluations: pd.DataFrame, task: str = "path_following",
+                       before: str = "phase1", after: str = "phase2",
+                       robot: str = "panda") -> pd.DataFrame:
+    """Per action space: evaluation energy and success before and after the energy penalty,
+    over the seeds evaluated in both phases: means, the relative energy change with its
+    bootstrap CI over seeds (the campaign's ``energy_change``) and n."""
+    ev = select(evaluations, task=task, robot=robot)
+    runs = per_seed(ev, "energy").merge(per_seed(ev, "success"),
+                                        on=["phase", "task", "action_space", "robot",
+                                            "train_seed", "episodes"])
+    rows = []
+    for space, g in runs.groupby("action_space"):
+        b = g[g.phase == before].set_index("train_seed")
+        a = g[g.phase == after].set_index("train_seed")
+        both = b.index.intersection(a.index)
+        change = ((a.loc[both, "energy"] - b.loc[both, "energy"]) / b.loc[both, "energy"])
+        c = seed_ci(change)
+        rows.append({"action_space": space, "energy_before": b["energy"].mean(),
+                     "energy_after": a.loc[both, "energy"].mean() if len(both) else math.nan,
+                     "success_before": b["success"].mean(),
+                     "success_after": a.loc[both, "success"].mean() if len(both) else math.nan,
+                     "energy_change": c["mean"], "change_ci_low": c["ci_low"],
+                     "change_ci_high": c["ci_high"], "n_seeds_before": len(b),
+                     "n_seeds_both": len(both)})
+    return pd.DataFrame(rows)
+
+
+def stiffness_rise(trace: pd.DataFrame, via_points: np.ndarray, window: int = 10,
+                   axes: tuple[str, ...] = ("kp_x", "kp_y", "kp_z")) -> float:
+    """The statistic of the campaign's claim 10 on one episode: at every via-point hit that
+    has a next via-point, the commanded stiffness on the axis along which the next one lies
+    (the larger |component| of next - current), averaged over the ``window`` control steps
+    after the hit minus the ``window`` steps before (both clipped to the episode); the mean
+    over hits (NaN without such a hit).
+
+    ``trace``: one row per control step in order, with the stiffness columns ``axes`` and
+    ``hits`` (via-points passed in that step). ``via_points``: (4, 3), m.
+    """
+    kp = trace[list(axes)].to_numpy()
+    hits = trace["hits"].to_numpy()
+    rises, passed = [], 0
+    for t, h in enumerate(hits):
+        for _ in range(int(h)):
+            passed += 1  # via-point index passed - 1 was hit at step t
+            if passed >= len(via_points):
+                continue
+            axis = int(np.argmax(np.abs(via_points[passed] - via_points[passed - 1])))
+            before, after = kp[max(0, t - window):t, axis], kp[t + 1:t + 1 + window, axis]
+            if before.size and after.size:
+                rises.append(after.mean() - before.mean())
+    return float(np.mean(rises)) if rises else math.nan
+
+
+# -- runs and rollouts -------------------------------------------------------------------------
+def find_run(plan: Plan, phase: str, task: str, space: str, seed: int | None = None
+             ) -> tuple[Path, str] | None:
+    """The run directory with a checkpoint for this cell (a finished run first, else the one
+    with the most env steps), with a label saying which; None if there is none."""
+    runs = []
+    for d in sorted((plan.runs_dir / phase / task / space).glob("s*")):
+        if seed is not None and d.name != f"s{seed}":
+            continue
+        if not (d / "checkpoint.pt").exists():
+            continue
+        done = (d / "done.json").exists()
+        steps = 0
+        if (d / "metrics.csv").exists():
+            m = _read_csv(d / "metrics.csv")
+            steps = int(m["env_steps"].iloc[-1]) if not m.empty else 0
+        runs.append((done, steps, d))
+    if not runs:
+        return None
+    done, steps, d = max(runs, key=lambda r: (r[0], r[1]))
+    state = "finished" if done else "still training (partial checkpoint)"
+    return d, f"{phase}/{task}/{space}/{d.name}: {steps:,} env steps, {state}"
+
+
+def policy_trace(policy, env, max_steps: int | None = None,
+                 record: Callable | None = None) -> pd.DataFrame:
+    """Run one episode of ``policy(observation) -> action`` in ``env`` and log every control
+    step: reward, success, the decoded action fields (``stiffness`` -> ``kp_x`` ...,
+    ``delta_pos`` -> ``dx_x`` ..., and ``kp_dx_*`` = kp * dp, m/s^2), the step's peak contact
+    force (N), via-points passed in the step (``hits``, path following), door angle (deg) or
+    pad contact and wiped fraction (wiping). ``record(env, ts)`` may add columns."""
+    task = env.task
+    space = task.controller.space
+    names = [f.name for f in space.fields]
+    ts, rows, step = env.reset(), [], 0
+    hit_before = getattr(task, "n_hit", 0)
+    while not ts.last() and (max_steps is None or step < max_steps):
+        action = policy(ts.observation)
+        fields = space.decode(action)
+        ts = env.step(action)
+        step += 1
+        row = {"step": step, "t": step * 0.05, "reward": ts.reward,
+               "success": task.meters.success, "force_max": task.step_force_max}
+        if "stiffness" in names:
+            row.update({f"kp_{a}": v for a, v in zip("xyz", fields["stiffness"][:3])})
+            row.update({f"zeta_{a}": v for a, v in zip("xyz", fields["damping_ratio"][:3])})
+        if "delta_pos" in names:
+            row.update({f"dx_{a}": v for a, v in zip("xyz", fields["delta_pos"])})
+            if "stiffness" in names:
+                row.update({f"kp_dx_{a}": k * d for a, k, d in
+                            zip("xyz", fields["stiffness"][:3], fields["delta_pos"])})
+        if hasattr(task, "n_hit"):
+            row["hits"], hit_before = task.n_hit - hit_before, task.n_hit
+        if hasattr(task, "door_angle"):
+            row["door_deg"] = float(np.rad2deg(task.door_angle(env.physics)))
+        if hasattr(task, "wiped"):
+            row["wiped"] = float(np.mean(task.wiped))
+            row["pad_contact"] = bool(task.pad_in_contact())
+        if record is not None:
+            row.update(record(env, ts))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def overlay_stiffness(frame: np.ndarray, kp: np.ndarray, kp_max: float = 300.0,
+                      width: int = 6) -> np.ndarray:
+    """A copy of ``frame`` (H x W x 3 uint8) with one bar per axis in its lower left corner,
+    its height proportional to ``kp / kp_max`` (x red, y green, z blue; the full bar height is
+    a third of the frame)."""
+    out = frame.copy()
+    h = out.shape[0]
+    full = h // 3
+    colors = ((220, 50, 50), (50, 180, 50), (50, 90, 220))
+    for i, (k, c) in enumerate(zip(kp, colors)):
+        x0 = 4 + i * (width + 3)
+        top = h - 4 - int(round(full * float(np.clip(k / kp_max, 0.0, 1.0))))
+        out[h - 4 - full:h - 4, x0:x0 + width] = (out[h - 4 - full:h - 4, x0:x0 + width]
+                                                  * 0.5).astype(np.uint8)
+        out[top:h - 4, x0:x0 + width] = c
+    return out
+
+
+# -- plots -------------------------------------------------------------------------------------
+def space_palette() -> dict[str, tuple]:
+    """One colour per action space, the same in every figure of the series."""
+    import seaborn as sns
+    return dict(zip(SPACES, sns.color_palette("tab10", len(SPACES))))
+
+
+def plot_curves(ci: pd.DataFrame, ylabel: str, tasks: Iterable[str] = TASKS, x: str = "env_steps",
+                axes=None, ylim: tuple | None = None, hline: float | None = None):
+    """One panel per task: each space's mean over seeds with its 95 % bootstrap CI band; the
+    legend gives each space's n (the most seeds at any point of its curve)."""
+    import matplotlib.pyplot as plt
+    tasks = list(tasks)
+    if axes is None:
+        _, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.4), squeeze=False)
+        axes = axes[0]
+    palette = space_palette()
+    for ax, task in zip(axes, tasks):
+        g = select(ci, task=task)
+        for space in SPACES:
+            s = g[g.action_space == space].sort_values(x)
+            if s.empty:
+                continue
+            ax.plot(s[x], s["mean"], color=palette[space],
+                    label=f"{space} (n={int(s['n'].max())})")
+            ax.fill_between(s[x], s["ci_low"], s["ci_high"], color=palette[space], alpha=0.2)
+        ax.set(title=task, xlabel="environment steps", ylabel=ylabel)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        if ylim is not None:
+            ax.set_ylim(*ylim)
+        if hline is not None:
+            ax.axhline(hline, color="tab:red", ls="--", lw=1)
+        if g.empty:
+            ax.text(0.5, 0.5, "no runs yet", ha="center", va="center", transform=ax.transAxes)
+        else:
+            ax.legend(fontsize=7)
+    return axes
+
+
+def transfer_bars(table: pd.DataFrame, task: str, ax=None, value_label: str = "success"):
+    """Paper Fig. 5: per action space a dark bar (Panda) and a light bar (Sawyer, zero-shot),
+    the mean over seeds with the range over seeds as error bars; n seeds under each pair."""
+    import matplotlib.pyplot as plt
+    if ax is None:
+        _, ax = plt.subplots(figsize=(9, 3.2))
+    palette = space_palette()
+    t = select(table, task=task)
+    width = 0.4
+    for i, space in enumerate(SPACES):
+        for j, robot in enumerate(("panda", "sawyer")):
+            r = t[(t.action_space == space) & (t.robot == robot)]
+            if r.empty:
+                continue
+            r = r.iloc[0]
+            color = palette[space] if robot == "panda" else tuple(
+                0.45 * np.array(palette[space]) + 0.55)
+            ax.bar(i + (j - 0.5) * width, r["mean"], width, color=color, edgecolor="k",
+                   linewidth=0.5,
+                   yerr=[[r["mean"] - r["low"]], [r["high"] - r["mean"]]], capsize=2)
+    n = {s: "/".join(str(int(t[(t.action_space == s) & (t.robot == rb)]["n_seeds"].sum()))
+                     for rb in ("panda", "sawyer")) for s in SPACES}
+    ax.set_xticks(range(len(SPACES)),
+                  [f"{s}\nn={n[s]}" for s in SPACES], rotation=30, ha="right", fontsize=8)
+    from matplotlib.patches import Patch
+    ax.legend(handles=[Patch(facecolor="0.3", edgecolor="k", label="panda (trained)"),
+                       Patch(facecolor="0.8", edgecolor="k", label="sawyer (zero-shot)")],
+              fontsize=8, loc="upper left")
+    ax.set(title=f"{task}: Panda (dark) -> Sawyer zero-shot (light); range over seeds",
+           ylabel=value_label, ylim=(0, 1.05))
+    return ax
+
+
+def replay_actions(robot: str, action_space: str, actions: np.ndarray,
+                   profile: str | None = None) -> pd.DataFrame:
+    """Apply one normalised action sequence to an arm alone in free space (from rest at home)
+    and return its end-effector path relative to the start, world axes, m: ``t``, ``x``, ``y``,
+    ``z`` per control step (the test of embodiment independence in ``tests/test_operational``)."""
+    from vicesbook.control import free_space_controller
+    c = free_space_controller(robot, action_space, profile=profile)
+    p0 = c.read_state().ee_pos_world.copy()
+    rows = []
+    for i, a in enumerate(np.asarray(actions, float)):
+        if not c.step(a):
+            raise RuntimeError(f"{robot}/{action_space}: the physics diverged at step {i}")
+        d = c.last_state.ee_pos_world - p0
+        rows.append({"t": (i + 1) * 0.05, "x": d[0], "y": d[1], "z": d[2]})
+    return pd.DataFrame(rows)
+
+
+def plot_stiffness_trace(trace: pd.DataFrame, title: str, axes=None):
+    """Paper Fig. 4: kp (1/s^2) and kp * dx (m/s^2) per axis over one episode, with a vertical
+    line at every control step in which a via-point was passed."""
+    import matplotlib.pyplot as plt
+    if axes is None:
+        _, axes = plt.subplots(2, 1, figsize=(8, 4.6), sharex=True)
+    for axis, color in zip("xyz", ("tab:red", "tab:green", "tab:blue")):
+        axes[0].plot(trace["t"], trace[f"kp_{axis}"], color=color, label=axis)
+        axes[1].plot(trace["t"], trace[f"kp_dx_{axis}"], color=color, label=axis)
+    for t in trace.loc[trace.get("hits", pd.Series(0, index=trace.index)) > 0, "t"]:
+        for ax in axes:
+            ax.axvline(t, color="k", ls="--", lw=0.8)
+    axes[0].set(ylabel="kp (1/s$^2$)", title=title)
+    axes[1].set(ylabel="kp dx (m/s$^2$)", xlabel="time (s); dashed: via-point passed")
+    axes[0].legend(ncol=3, fontsize=8)
+    return axes
+
+
+def plot_contact_trace(trace: pd.DataFrame, task: str, title: str, axes=None):
+    """Door / wiping: the chosen stiffness per axis over the episode, above the step's peak
+    contact force (payload drawn) and the task's phase (door angle, or wiped fraction with the
+    steps in pad contact shaded)."""
+    import matplotlib.pyplot as plt
+    if axes is None:
+        _, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for axis, color in zip("xyz", ("tab:red", "tab:green", "tab:blue")):
+        axes[0].plot(trace["t"], trace[f"kp_{axis}"], color=color, label=axis)
+    axes[0].set(ylabel="kp (1/s$^2$)", title=title)
+    axes[0].legend(ncol=3, fontsize=8)
+    axes[1].plot(trace["t"], trace["force_max"], color="k")
+    axes[1].axhline(PAYLOAD, color="tab:red", ls="--", label="40 N payload")
+    axes[1].set(ylabel="peak contact force (N)")
+    axes[1].legend(fontsize=8)
+    if task == "door":
+        axes[2].plot(trace["t"], trace["door_deg"], color="tab:purple")
+        axes[2].axhline(60.0, color="k", ls=":", label="goal 60 deg")
+        axes[2].set(ylabel="door angle (deg)")
+        axes[2].legend(fontsize=8)
+    else:
+        axes[2].plot(trace["t"], trace["wiped"], color="tab:purple")
+        axes[2].fill_between(trace["t"], 0, 1, where=trace["pad_contact"], color="0.85",
+                             step="mid", label="pad in contact")
+        axes[2].set(ylabel="wiped fraction", ylim=(0, 1))
+        axes[2].legend(fontsize=8)
+    axes[2].set_xlabel("time (s)")
+    return axes
