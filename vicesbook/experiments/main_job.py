@@ -5,16 +5,32 @@
 Each ``notebooks/NN_*.ipynb`` runs top to bottom in a fresh kernel (MUJOCO_GL=egl); the executed
 notebook is saved as HTML (plots and videos embedded) under ``--out``. ``--quick`` sets
 ``VICESBOOK_QUICK=1``, the same switch the CI's nbval run uses to shrink long computations.
+
+The math renders offline: a local copy of MathJax 2.7 (from the ``jupyter-server-mathjax``
+package) is copied next to the HTML files (``--out``/mathjax) and the pages load it from there.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def local_mathjax(out: Path) -> str:
+    """Copy MathJax (jupyter-server-mathjax's static files) to ``out/mathjax``; returns the URL,
+    relative to the HTML files, that the exported pages load it from."""
+    import jupyter_server_mathjax
+
+    source = Path(jupyter_server_mathjax.__file__).parent / "static"
+    target = out / "mathjax"
+    if not (target / "MathJax.js").exists():
+        shutil.copytree(source, target, dirs_exist_ok=True)
+    return "mathjax/MathJax.js?config=TeX-AMS-MML_HTMLorMML-full,Safe"
 
 
 def run_notebooks(out: Path, quick: bool = False, timeout: int = 3600) -> list[Path]:
@@ -30,12 +46,13 @@ def run_notebooks(out: Path, quick: bool = False, timeout: int = 3600) -> list[P
     if not notebooks:
         raise FileNotFoundError(f"no notebooks found in {ROOT / 'notebooks'}")
     out.mkdir(parents=True, exist_ok=True)
+    mathjax_url = local_mathjax(out)
     written = []
     for path in tqdm(notebooks, desc="notebooks", unit="nb"):
         nb = nbformat.read(path, as_version=4)
         NotebookClient(nb, timeout=timeout, kernel_name="python3",
                        resources={"metadata": {"path": str(path.parent)}}).execute()
-        html, _ = HTMLExporter().from_notebook_node(nb)
+        html, _ = HTMLExporter(mathjax_url=mathjax_url).from_notebook_node(nb)
         target = out / (path.stem + ".html")
         target.write_text(html, encoding="utf-8")
         written.append(target)
