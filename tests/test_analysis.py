@@ -110,11 +110,12 @@ def test_stiffness_rise_on_the_next_via_points_axis():
     trace.loc[25, "hits"] = 1
     trace.loc[26:, "kp_y"] = 20.0
     assert analysis.stiffness_rise(trace, VIA_OFFSETS, window=5) == pytest.approx((100 - 60) / 2)
-    # the last via-point has no next one: it adds nothing
+    # via-points 2 and 3 both passed in step 30: no via-point is left to head for, so the
+    # step adds nothing (the statistic looks at the next via-point not yet passed)
     trace.loc[30, "hits"] = 2
     trace.loc[31:, "kp_z"] = 0.0
     value = analysis.stiffness_rise(trace, VIA_OFFSETS, window=5)
-    assert value == pytest.approx((100 - 60 + (0.0 - 200.0)) / 3)
+    assert value == pytest.approx((100 - 60) / 2)
     assert math.isnan(analysis.stiffness_rise(trace.assign(hits=0), VIA_OFFSETS))
 
 
@@ -185,3 +186,20 @@ def test_policy_trace_decodes_the_vices_gains():
     np.testing.assert_allclose(trace[["kp_x", "kp_y", "kp_z"]], 150.0)  # the scripted gains
     np.testing.assert_allclose(trace["kp_dx_y"], 150.0 * trace["dx_y"])
     assert trace["hits"].sum() == env.task.n_hit >= 1  # it reaches the first via-point
+
+
+def test_plot_findings_draws_one_panel_per_claim_and_says_when_there_is_no_data():
+    import matplotlib
+    matplotlib.use("Agg")
+    claims = pd.DataFrame({"claim": [1, 2, 3], "statistic": ["eval_success"] * 3,
+                           "verdict": ["reproduced", "insufficient data", "not reproduced"]})
+    values = pd.DataFrame({"claim": [1, 1, 3], "statistic": ["eval_success"] * 3,
+                           "action_space": ["vices", "ee_low", "vices"], "robot": "panda",
+                           "mean": [0.98, 0.2, 0.5], "ci_low": [0.96, 0.1, 0.4],
+                           "ci_high": [1.0, 0.3, 0.6], "n": [3, 3, 3]})
+    fig = analysis.plot_findings(claims, values, columns=2)
+    shown = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(shown) == 3
+    assert [len(ax.patches) for ax in shown] == [2, 0, 1]
+    assert any(t.get_text() == "no data yet" for t in shown[1].texts)
+    np.testing.assert_allclose([p.get_height() for p in shown[0].patches], [0.98, 0.2])

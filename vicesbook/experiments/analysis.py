@@ -275,28 +275,16 @@ def energy_phase_table(evaluations: pd.DataFrame, task: str = "path_following",
 
 def stiffness_rise(trace: pd.DataFrame, via_points: np.ndarray, window: int = 10,
                    axes: tuple[str, ...] = ("kp_x", "kp_y", "kp_z")) -> float:
-    """The statistic of the campaign's claim 10 on one episode: at every via-point hit that
-    has a next via-point, the commanded stiffness on the axis along which the next one lies
-    (the larger |component| of next - current), averaged over the ``window`` control steps
-    after the hit minus the ``window`` steps before (both clipped to the episode); the mean
-    over hits (NaN without such a hit).
+    """The statistic of the campaign's claim 10 on one episode of a :func:`policy_trace`:
+    :func:`vicesbook.experiments.evaluate.stiffness_rise` (the campaign's definition) applied to
+    this trace's columns (``axes`` for the stiffness, ``hits`` via-points passed per step)."""
+    from vicesbook.experiments.evaluate import stiffness_rise as campaign_statistic
 
-    ``trace``: one row per control step in order, with the stiffness columns ``axes`` and
-    ``hits`` (via-points passed in that step). ``via_points``: (4, 3), m.
-    """
-    kp = trace[list(axes)].to_numpy()
-    hits = trace["hits"].to_numpy()
-    rises, passed = [], 0
-    for t, h in enumerate(hits):
-        for _ in range(int(h)):
-            passed += 1  # via-point index passed - 1 was hit at step t
-            if passed >= len(via_points):
-                continue
-            axis = int(np.argmax(np.abs(via_points[passed] - via_points[passed - 1])))
-            before, after = kp[max(0, t - window):t, axis], kp[t + 1:t + 1 + window, axis]
-            if before.size and after.size:
-                rises.append(after.mean() - before.mean())
-    return float(np.mean(rises)) if rises else math.nan
+    steps = pd.DataFrame({"episode": 0, "step": np.arange(len(trace)),
+                          "n_hit": np.cumsum(trace["hits"].to_numpy())})
+    for i, name in enumerate(axes):
+        steps[f"stiffness_{i}"] = trace[name].to_numpy()
+    return campaign_statistic(steps, np.asarray(via_points), window)
 
 
 # -- runs and rollouts -------------------------------------------------------------------------
@@ -418,6 +406,38 @@ def plot_curves(ci: pd.DataFrame, ylabel: str, tasks: Iterable[str] = TASKS, x: 
         else:
             ax.legend(fontsize=7)
     return axes
+
+
+def plot_findings(claims: pd.DataFrame, values: pd.DataFrame, columns: int = 5):
+    """One small figure per claim of the campaign's findings: the claim's statistic per action
+    space (mean over seeds, bootstrap 95 % CI as error bars, n seeds under each bar), titled
+    with the claim's number and verdict; a claim without data says so. Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    rows = math.ceil(len(claims) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 2.6 * rows), squeeze=False)
+    palette = space_palette()
+    for ax, (_, claim) in zip(axes.ravel(), claims.iterrows()):
+        v = values[(values["claim"] == claim["claim"]) & (values["n"] > 0)]
+        v = v.drop_duplicates(["action_space", "statistic", "robot"])
+        v = v[v["statistic"] == claim["statistic"]] if (v["statistic"] == claim["statistic"]).any() else v
+        ax.set_title(f"claim {claim['claim']}: {claim['verdict']}", fontsize=9)
+        ax.set_ylabel(str(claim["statistic"]), fontsize=8)
+        if v.empty:
+            ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes)
+            ax.set_xticks([])
+            continue
+        x = np.arange(len(v))
+        mean = v["mean"].to_numpy(float)
+        err = np.vstack((mean - v["ci_low"].to_numpy(float), v["ci_high"].to_numpy(float) - mean))
+        ax.bar(x, mean, yerr=np.nan_to_num(err), capsize=2,
+               color=[palette.get(s, "grey") for s in v["action_space"]])
+        ax.set_xticks(x, [f"{s}\nn={n}" for s, n in zip(v["action_space"], v["n"])],
+                      rotation=90, fontsize=6)
+    for ax in axes.ravel()[len(claims):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    return fig
 
 
 def transfer_bars(table: pd.DataFrame, task: str, ax=None, value_label: str = "success"):
