@@ -179,7 +179,8 @@ def test_unknown_task_and_options_are_named():
         make("doors")
     with pytest.raises(ValueError, match="unknown observation 'rgb'; choose one of image, lowdim"):
         make("wiping", observation="rgb")
-    with pytest.raises(ValueError, match="bad option for task 'door'"):
+    with pytest.raises(ValueError, match="unknown option.*energy_penalty for task 'door'; valid "
+                                         "options: time_limit, action_space_options, profile"):
         make("door", energy_penalty=1.0)
 
 
