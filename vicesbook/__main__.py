@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     from vicesbook.control.action_spaces import ACTION_SPACES
     from vicesbook.control.profile import PROFILES
     from vicesbook.rl.toy import TOYS
-    from vicesbook.robots.specs import ARMS
+    from vicesbook.robots.specs import ARMS, PROXY_ARMS
     from vicesbook.tasks import TASKS
 
     tasks, spaces, robots, profiles = list(TASKS), list(ACTION_SPACES), list(ARMS), list(PROFILES)
@@ -78,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     e = sub.add_parser("evaluate", help="evaluate a checkpoint on any robot",
                        formatter_class=_Formatter, epilog=EPILOG)
     e.add_argument("--checkpoint", required=True)
-    e.add_argument("--robot", default=None, choices=robots,
-                   help="default: the robot it was trained on")
+    e.add_argument("--robot", default=None, choices=robots + list(PROXY_ARMS),
+                   help="default: the robot it was trained on (panda_real: the sim-to-real "
+                        "proxy)")
     e.add_argument("--episodes", type=_positive, default=20)
     e.add_argument("--seed", type=_non_negative, default=10_000,
                    help="seed of the first episode (then +1 per episode)")

@@ -47,6 +47,9 @@ class Arm(composer.Entity):
             joint.armature = armature
         by_joint = {a.joint.name: a for a in self._mjcf_root.find_all("actuator")}
         self._actuators = [by_joint[j.name] for j in self._joints]
+        self.inertia_factors: dict[str, tuple[float, np.ndarray]] = {}
+        if self._spec.real_proxy is not None:  # only the sim-to-real stand-in panda_real
+            self._apply_real_proxy()
         # The first moving link touches its (world-welded) mount body at home in some models
         # (Sawyer: right_l0 against base_col); MuJoCo's parent filter skips world-welded parents.
         first = self._joints[0].parent
@@ -61,6 +64,30 @@ class Arm(composer.Entity):
         self._tool: Tool | None = None
         if tool is not None:
             self.attach_tool(make_tool(tool) if isinstance(tool, str) else tool)
+
+    def _apply_real_proxy(self) -> None:
+        """panda_real: the datasheet torque limits as the motors' ctrlrange, and every link's
+        mass and principal inertias scaled by seeded factors in 1 +- ``mass_range``
+        (``inertia_factors``: body name -> (mass factor, inertia factors); the nominal values
+        are the MJCF's, kept in ``nominal_torque_limits`` and ``nominal_inertials``)."""
+        proxy = self._spec.real_proxy
+        self.nominal_torque_limits = np.array([a.ctrlrange[1] for a in self._actuators], float)
+        for actuator, limit in zip(self._actuators, self._spec.datasheet_torque_limits):
+            actuator.ctrllimited = "true"
+            actuator.ctrlrange = [-limit, limit]
+        rng = np.random.default_rng(proxy.mass_seed)
+        lo, hi = 1.0 - proxy.mass_range, 1.0 + proxy.mass_range
+        self.nominal_inertials: dict[str, tuple[float, np.ndarray]] = {}
+        for body in self._mjcf_root.find_all("body"):
+            inertial = body.inertial
+            if inertial is None or not inertial.mass or inertial.diaginertia is None:
+                continue
+            f_mass, f_inertia = float(rng.uniform(lo, hi)), rng.uniform(lo, hi, size=3)
+            diag = np.asarray(inertial.diaginertia, dtype=float)
+            self.nominal_inertials[body.name] = (float(inertial.mass), diag.copy())
+            self.inertia_factors[body.name] = (f_mass, f_inertia)
+            inertial.mass = float(inertial.mass) * f_mass
+            inertial.diaginertia = diag * f_inertia
 
     def attach_tool(self, tool: Tool) -> None:
         """Mount ``tool`` on the flange; its ``tcp`` becomes the end-effector site."""

@@ -18,7 +18,7 @@ armature themselves; some is needed for the light Sawyer wrist (link 6: 0.33 kg)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -49,6 +49,8 @@ class ArmSpec:
             range; the task code's joint-limit checks, start noise and IK need a finite one.
         collision_group: the MJCF geom group of the arm's collision geoms (0; the xArm7 model
             has one set of meshes, in group 1, that both render and collide).
+        real_proxy: None for every simulated arm; for the sim-to-real stand-in ``panda_real``
+            the :class:`RealProxySpec` of its perturbations (see ``PANDA_REAL``).
     """
 
     name: str
@@ -63,10 +65,50 @@ class ArmSpec:
     tool_mount_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     continuous_joint_range: tuple[float, float] | None = None
     collision_group: int = 0
+    real_proxy: "RealProxySpec | None" = None
 
     @property
     def dof(self) -> int:
         return len(self.joints)
+
+
+@dataclass(frozen=True)
+class RealProxySpec:
+    """How the sim-to-real stand-in ``panda_real`` differs from the Panda the policies trained on
+    (issue 13; the paper's real-robot wiping, section V-C). Only ``panda_real`` has one: every
+    other arm's physics and controller are untouched.
+
+    Attributes:
+        nominal: the arm the controller believes it drives (its dynamics model: the masses and
+            inertias the controller's M(q) and h(q, qdot) come from, and its torque limits).
+        mass_seed: seeds the link mass and inertia perturbation (fixed: every ``panda_real`` is
+            the same "real robot").
+        mass_range: each link's mass and each of its principal inertias is multiplied by its
+            own factor drawn from U(1 - mass_range, 1 + mass_range).
+        damping_factor, friction_factor: the joints' viscous damping and dry friction are this
+            many times the nominal model's (already applied in ``PANDA_REAL``'s numbers).
+        latency_substeps: the torque computed at physics substep k is applied at substep
+            k + latency_substeps (2 ms each).
+        torque_noise_std: zero-mean Gaussian noise added to each applied joint torque, N m.
+        encoder_noise_std: Gaussian noise on each joint position the controller reads, rad.
+        velocity_noise_std: Gaussian noise on each joint velocity the controller reads, rad/s.
+        safety_stop_force: the contact force (the meters' F, N) above which the robot stops and
+            the episode ends (the payload; the paper's real experiment had the same stop).
+        brake_damping: joint damping of the stopped robot, N m s/rad (it then holds gravity
+            and damps its motion until the control step ends).
+    """
+
+    nominal: str = "panda"
+    mass_seed: int = 2019
+    mass_range: float = 0.15
+    damping_factor: float = 4.0
+    friction_factor: float = 4.0
+    latency_substeps: int = 2
+    torque_noise_std: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.05, 0.05, 0.05)
+    encoder_noise_std: float = 2e-4
+    velocity_noise_std: float = 5e-3
+    safety_stop_force: float = 40.0
+    brake_damping: float = 10.0
 
 
 ARMATURE = (0.1,) * 7  # kg m^2, MuJoCo Menagerie franka_emika_panda (see the module docstring)
@@ -200,10 +242,28 @@ XARM7 = ArmSpec(
 ARMS: dict[str, ArmSpec] = {spec.name: spec
                             for spec in (PANDA, SAWYER, IIWA, UR5E, KINOVA3, JACO, XARM7)}
 
+# --- The sim-to-real proxy (issue 13, part 2) -----------------------------------------------------
+# ``panda_real``: the Panda model with the Franka datasheet torque limits as its motors' ctrlrange
+# (87 N m on joints 1-4, 12 N m on joints 5-7: joint 5 drops from robosuite's 80 to 12), link
+# masses and inertias perturbed +-15 % (seed 2019), joint damping and friction 4 x the Panda's,
+# 4 ms actuation latency, torque and encoder noise, and a safety stop above the 40 N payload
+# (see RealProxySpec and vicesbook.robots.real_proxy). Not in ARMS (the simulated arms the
+# transfer matrix covers): a stand-in for the real robot, looked up by arm_spec like any arm.
+REAL_PROXY = RealProxySpec()
+PANDA_REAL = replace(
+    PANDA, name="panda_real",
+    damping=tuple(REAL_PROXY.damping_factor * d for d in PANDA.damping),
+    frictionloss=tuple(REAL_PROXY.friction_factor * f for f in PANDA.frictionloss),
+    real_proxy=REAL_PROXY,
+)
+PROXY_ARMS: dict[str, ArmSpec] = {PANDA_REAL.name: PANDA_REAL}
+
 
 def arm_spec(name: str) -> ArmSpec:
-    """Look up an arm by name, with an error that lists the valid names."""
+    """Look up an arm (or the sim-to-real proxy) by name, with an error that lists the valid
+    names."""
     try:
-        return ARMS[name]
+        return ARMS[name] if name in ARMS else PROXY_ARMS[name]
     except KeyError:
-        raise ValueError(f"unknown robot {name!r}; choose one of {', '.join(ARMS)}") from None
+        raise ValueError(f"unknown robot {name!r}; choose one of {', '.join(ARMS)} (or the "
+                         f"sim-to-real proxy {', '.join(PROXY_ARMS)})") from None

@@ -6,7 +6,7 @@ import importlib
 import inspect
 
 from vicesbook.control.action_spaces import ACTION_SPACES
-from vicesbook.robots.specs import ARMS
+from vicesbook.robots.specs import ARMS, PROXY_ARMS
 from vicesbook.tasks.base import ControlledEnvironment, ControlledTask, Meters
 
 
@@ -55,8 +55,9 @@ def check_names(task: str, robot: str, action_space: str, options: dict) -> list
     was wrong and the valid choices."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
-    if robot not in ARMS:
-        raise ValueError(f"unknown robot {robot!r}; choose one of {', '.join(ARMS)}")
+    if robot not in ARMS and robot not in PROXY_ARMS:
+        raise ValueError(f"unknown robot {robot!r}; choose one of {', '.join(ARMS)} (or the "
+                         f"sim-to-real proxy {', '.join(PROXY_ARMS)})")
     if action_space not in ACTION_SPACES:
         raise ValueError(f"unknown action space {action_space!r}; choose one of "
                          f"{', '.join(ACTION_SPACES)}")

@@ -146,6 +146,15 @@ class Meters:
         return out
 
 
+@dataclass
+class ProxyMeters(Meters):
+    """:class:`Meters` of the sim-to-real proxy ``panda_real``, plus ``safety_stops``: 1 when the
+    contact force F exceeded the payload (40 N) and the robot stopped, which ends the episode
+    (the paper's real-robot safety mechanism); 0 otherwise."""
+
+    safety_stops: int = 0
+
+
 def joint_observables(arm) -> dict:
     """``joint_pos`` (rad) and ``joint_vel`` (rad/s) of the arm's joints: the sensitivity-check
     option ``joint_observations=True`` of every task (the paper observes only the end effector,
@@ -301,13 +310,18 @@ class ControlledTask(composer.Task):
         self._arena = Arena()
         self._arm = Arm(robot=robot, tool=tool)
         self._arena.attach(self._arm).pos = BASE_POS
+        # the sim-to-real proxy (panda_real) only: its safety stop and meters; None / Meters for
+        # every simulated arm, whose code path is unchanged
+        proxy = self._arm.spec.real_proxy
+        self._safety_stop_force = None if proxy is None else float(proxy.safety_stop_force)
+        self._meters_class = Meters if proxy is None else ProxyMeters
         self._space_name = action_space
         self._space_options = dict(action_space_options or {})
         self.time_limit = time_limit
         self.terminate_on_joint_limit = terminate_on_joint_limit
         self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
         self.controller: ArmController | None = None
-        self.meters = Meters()
+        self.meters = self._meters_class()
         self.last_reward_terms: dict[str, float] = {}
         self._terms: dict[str, float] = {}
         self.step_force_max = 0.0
@@ -360,8 +374,12 @@ class ControlledTask(composer.Task):
     def after_compile(self, physics, random_state) -> None:
         self._arm.set_home(physics)
         physics.forward()
-        self.controller = ArmController(physics, self._arm, self._space_name, N_SUBSTEPS,
-                                        profile=self.profile, **self._space_options)
+        controller_class = ArmController
+        if self._safety_stop_force is not None:  # panda_real: the proxy's controller loop
+            from vicesbook.robots.real_proxy import RealProxyController
+            controller_class = RealProxyController
+        self.controller = controller_class(physics, self._arm, self._space_name, N_SUBSTEPS,
+                                           profile=self.profile, **self._space_options)
         home = self.controller.home_state()
         self.ee_home = home.ee_pos_world.copy()
         self.ee_home_quat = home.ee_quat_world.copy()
@@ -391,8 +409,10 @@ class ControlledTask(composer.Task):
                                   hi - JOINT_LIMIT_MARGIN)
         self._initialize_episode(physics, random_state)
         physics.forward()
+        if self._safety_stop_force is not None:  # panda_real: this episode's sensor/motor noise
+            self.controller.reseed(int(random_state.randint(2**31)))
         self.controller.reset()
-        self.meters = Meters()
+        self.meters = self._meters_class()
         self._joint_limit_now = False
         self.last_reward_terms = {}
 
@@ -430,6 +450,10 @@ class ControlledTask(composer.Task):
                 self.step_force_max = force
             if force > PAYLOAD:  # time-averaged excess over the payload, in payload units
                 self.step_force_excess += (force - PAYLOAD) / (PAYLOAD * ctrl.n_substeps)
+            if (self._safety_stop_force is not None and force > self._safety_stop_force
+                    and not m.safety_stops):  # panda_real: stop, end the episode at this step
+                m.safety_stops = 1
+                ctrl.stop()
 
     def after_step(self, physics, random_state) -> None:
         physics.forward()  # observations and rewards see the final state of this control step
@@ -460,6 +484,8 @@ class ControlledTask(composer.Task):
 
     def should_terminate_episode(self, physics) -> bool:
         if self.terminate_on_joint_limit and self._joint_limit_now:
+            return True
+        if self._safety_stop_force is not None and self.meters.safety_stops:
             return True
         return self._should_terminate(physics)
 

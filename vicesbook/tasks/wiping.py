@@ -99,6 +99,25 @@ DIVERGENCE_PENALTY = UNSAFE_PENALTY  # the harshest termination penalty of the t
 TIME_LIMIT = 15.0  # s: 300 control steps
 IMAGE_SIZE = 48  # px
 OBSERVATIONS = ("image", "lowdim")
+# The paper's sim-to-real image pipeline (section V-C), ``image_pipeline="real_proxy"``: a "real"
+# camera image, rendered at REAL_IMAGE_SIZE with the visual meshes (not the collision geoms), a warmer and
+# brighter light, a whiteboard-white table, a darker marker-blue stain and pixel noise, from a
+# camera REAL_CAMERA_SHIFT away from the agent's and turned by REAL_CAMERA_TURN; the stain is
+# segmented by colour (blue dominance: b >= SEGMENT_MIN_BLUE and b - max(r, g) >=
+# SEGMENT_MARGIN, in [0, 1]), the mask (reduced to 48 x 48 by block majority if REAL_IMAGE_SIZE were larger) is
+# painted in STAIN_PIXEL onto a clean agent render (no stain) of the
+# same state: that composite is the agent's image.
+IMAGE_PIPELINES = ("sim", "real_proxy")
+REAL_IMAGE_SIZE = IMAGE_SIZE  # px (the agent renderer's: one GL context)
+REAL_CAMERA_SHIFT = (0.006, -0.004, 0.010)  # m, table frame
+REAL_CAMERA_TURN = np.deg2rad(1.0)  # rad about the vertical, plus a ~0.6 degree tilt
+REAL_LIGHT_GAIN = (1.15, 1.05, 0.85)  # RGB gain of every light's diffuse colour
+REAL_TABLE_RGBA = (0.96, 0.96, 0.93, 1.0)  # a whiteboard
+REAL_STAIN_RGB = (0.05, 0.20, 0.60)  # a marker
+REAL_PIXEL_NOISE = 4.0  # std of the camera's pixel noise, in 0-255 units
+SEGMENT_MIN_BLUE = 0.25
+SEGMENT_MARGIN = 0.12
+STAIN_PIXEL = (83, 159, 255)  # uint8 RGB painted where the stain is segmented: the sim render of a stain disc
 
 
 class Table(composer.Entity):
@@ -165,11 +184,26 @@ class SurfaceWiping(ControlledTask):
     def __init__(self, robot: str = "panda", action_space: str = "vices",
                  observation: str = "image", time_limit: float = TIME_LIMIT,
                  action_space_options: dict | None = None, profile=None,
-                 start_noise: float = START_NOISE, joint_observations: bool = False) -> None:
+                 start_noise: float = START_NOISE, joint_observations: bool = False,
+                 image_pipeline: str = "sim", table_drop: float | None = None,
+                 table_friction: float | None = None,
+                 start_offset: tuple[float, float] | None = None) -> None:
         if observation not in OBSERVATIONS:
             raise ValueError(f"unknown observation {observation!r}; choose one of "
                              f"{', '.join(OBSERVATIONS)}")
+        if image_pipeline not in IMAGE_PIPELINES:
+            raise ValueError(f"unknown image_pipeline {image_pipeline!r}; choose one of "
+                             f"{', '.join(IMAGE_PIPELINES)}")
+        # image_pipeline: "sim" (the agent's render) or "real_proxy" (the paper's sim-to-real
+        # composite, see REAL_*). table_drop (m), table_friction and start_offset (m, the pad's
+        # x, y start offset from home) fix what is otherwise drawn each episode (the draws are
+        # still made, so the stain of a seed is the same either way): the sim-to-real protocol
+        # runs every trial on one table from one start.
         self.observation = observation
+        self.image_pipeline = image_pipeline
+        self.fixed_table_drop = table_drop
+        self.fixed_friction = table_friction
+        self.fixed_start_offset = None if start_offset is None else np.asarray(start_offset, float)
         self.joint_observations = joint_observations
         self.wiped = np.zeros(N_ELEMENTS, bool)
         self.stain_xy = np.zeros((N_ELEMENTS, 2))
@@ -186,6 +220,12 @@ class SurfaceWiping(ControlledTask):
         if self.observation == "image":
             # cheap offscreen buffer for the agent's camera (4x multisampling costs ~2x the render time)
             self._arena.mjcf_model.visual.quality.offsamples = 0
+        if self.image_pipeline == "real_proxy":  # the "real" camera, slightly moved
+            c, s = np.cos(REAL_CAMERA_TURN), np.sin(REAL_CAMERA_TURN)
+            base = np.array(self.table.camera.pos, dtype=float)
+            self.table.mjcf_model.worldbody.add(
+                "camera", name="real_view", pos=list(base + np.array(REAL_CAMERA_SHIFT)),
+                xyaxes=[s, -c, 0, c, s, 0.01], fovy=45)
 
     DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
 
@@ -207,15 +247,23 @@ class SurfaceWiping(ControlledTask):
         self._pad_contact = ContactForceMeter(physics, self._pad_meter_geoms, [self.table.top])
         self._camera_id = physics.model.name2id(self.table.camera.full_identifier, "camera")
         self._renderer = None  # created on first use (an EGL context per task instance)
+        self._real_renderer = None
+        if self.image_pipeline == "real_proxy":
+            self._real_camera_id = physics.model.name2id(
+                self.table.mjcf_model.find("camera", "real_view").full_identifier, "camera")
         self._ee_home_quat = self.controller.home_state().ee_quat_world.copy()
 
     def _initialize_episode(self, physics, random_state) -> None:
         drop = random_state.uniform(*TABLE_DROP)
+        if self.fixed_table_drop is not None:
+            drop = float(self.fixed_table_drop)
         pad_face_home = self.ee_home  # the tcp is the pad's face centre
         self.table_height = pad_face_home[2] - drop
         center = pad_face_home[:2] + np.array([TABLE_OFFSET_X, 0.0])
         self._frame.pos = [center[0], center[1], self.table_height]
         self.friction = random_state.uniform(*FRICTION)
+        if self.fixed_friction is not None:
+            self.friction = float(self.fixed_friction)
         self._top.friction = [self.friction, 0.005, 0.0001]
         self._pad.friction = [self.friction, 0.005, 0.0001]  # the pad governs its contact
         self.stain_xy = center + random_stain(random_state)
@@ -228,6 +276,10 @@ class SurfaceWiping(ControlledTask):
         self.pad_normal_force = 0.0  # N, the last substep's
         self._pad_contact_substeps = 0
         start = self.ee_home + np.array([*random_state.uniform(-START_XY, START_XY, 2), 0.0])
+        if self.fixed_start_offset is not None:
+            start = self.ee_home + np.array([*self.fixed_start_offset, 0.0])
+        if self.image_pipeline == "real_proxy":  # the "real" camera's pixel noise
+            self._camera_rng = np.random.default_rng(int(random_state.randint(2**31)))
         physics.forward()
         solve_ik(self.controller, start, self._ee_home_quat)
 
@@ -298,10 +350,78 @@ class SurfaceWiping(ControlledTask):
             r.scene.flags[flag] = 0
         return r.render()
 
+    # --- the sim-to-real image pipeline (image_pipeline="real_proxy") ---------------------------
+    def render_real_image(self, physics) -> np.ndarray:
+        """The "real" camera's REAL_IMAGE_SIZE^2 RGB image: the visual meshes, other
+        lighting and colours, a moved camera, pixel noise. Restores the model's colours and
+        lights (rendering never touches the physics)."""
+        model = physics.model.ptr
+        if self._real_renderer is None:
+            # the agent's renderer (one GL context: switching between two contexts on every
+            # observation cost ~1 s a frame with EGL on a software rasteriser)
+            if self._renderer is None:
+                self.render_agent_image(physics)
+            self._real_renderer = self._renderer
+            self._real_option = mujoco.MjvOption()
+            self._real_option.geomgroup[:] = 0
+            self._real_option.geomgroup[:3] = 1
+        top_id = int(self._top.element_id)
+        element_ids = np.asarray(self._elements.element_id)
+        saved = (model.light_diffuse.copy(), model.geom_rgba[top_id].copy(),
+                 model.geom_rgba[element_ids].copy())
+        try:
+            model.light_diffuse[:] = np.clip(saved[0] * np.array(REAL_LIGHT_GAIN), 0, 1)
+            model.geom_rgba[top_id] = REAL_TABLE_RGBA
+            model.geom_rgba[element_ids, :3] = REAL_STAIN_RGB
+            r = self._real_renderer
+            r.update_scene(physics.data.ptr, camera=self._real_camera_id,
+                           scene_option=self._real_option)
+            # the meshes instead of the collision geoms; no shadows (they cost 7 x the render)
+            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+                r.scene.flags[flag] = 0
+            image = r.render().astype(np.float64)
+        finally:
+            model.light_diffuse[:] = saved[0]
+            model.geom_rgba[top_id] = saved[1]
+            model.geom_rgba[element_ids] = saved[2]
+        rng = getattr(self, "_camera_rng", None) or np.random.default_rng(0)
+        image += rng.normal(0.0, REAL_PIXEL_NOISE, image.shape)
+        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+    def render_clean_image(self, physics) -> np.ndarray:
+        """The agent's 48x48 render of the current state without the stain."""
+        model = physics.model.ptr
+        element_ids = np.asarray(self._elements.element_id)
+        saved = model.geom_rgba[element_ids, 3].copy()
+        try:
+            model.geom_rgba[element_ids, 3] = 0.0
+            return self.render_agent_image(physics)
+        finally:
+            model.geom_rgba[element_ids, 3] = saved
+
+    def render_pipeline_image(self, physics) -> np.ndarray:
+        """The composite the agent sees with ``image_pipeline="real_proxy"``; the parts are in
+        ``last_pipeline`` (``real``, ``mask``, ``clean``, ``composite``)."""
+        real = self.render_real_image(physics)
+        mask = downsample_mask(segment_stain(real), IMAGE_SIZE)
+        clean = self.render_clean_image(physics)
+        composite = superimpose(clean, mask)
+        self.last_pipeline = {"real": real, "mask": mask, "clean": clean,
+                              "composite": composite}
+        return composite
+
+    def close_renderers(self) -> None:
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
+            renderer.close()
+        self._renderer = self._real_renderer = None
+
     def _extra_observables(self) -> dict:
         obs = joint_observables(self._arm) if self.joint_observations else {}
         if self.observation == "image":
-            obs["image"] = observable.Generic(self.render_agent_image)
+            obs["image"] = observable.Generic(self.render_agent_image
+                                              if self.image_pipeline == "sim"
+                                              else self.render_pipeline_image)
             return obs
 
         def stain(physics):
@@ -311,6 +431,30 @@ class SurfaceWiping(ControlledTask):
         obs.update(stain_xy=observable.Generic(stain),
                    stain_wiped=observable.Generic(lambda physics: self.wiped.astype(float)))
         return obs
+
+
+def segment_stain(image: np.ndarray) -> np.ndarray:
+    """Colour segmentation of the marker stain in an RGB uint8 image: a boolean mask of the
+    pixels whose blue is at least SEGMENT_MIN_BLUE and exceeds both red and green by
+    SEGMENT_MARGIN (in [0, 1] units)."""
+    rgb = image.astype(np.float64) / 255.0
+    blue = rgb[..., 2]
+    return (blue >= SEGMENT_MIN_BLUE) & (blue - np.maximum(rgb[..., 0], rgb[..., 1])
+                                         >= SEGMENT_MARGIN)
+
+
+def downsample_mask(mask: np.ndarray, size: int) -> np.ndarray:
+    """A square mask reduced to size x size by block majority (>= half of a block)."""
+    f = mask.shape[0] // size
+    blocks = mask[:size * f, :size * f].reshape(size, f, size, f)
+    return blocks.mean(axis=(1, 3)) >= 0.5
+
+
+def superimpose(clean: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The clean render with STAIN_PIXEL painted where ``mask`` is set."""
+    out = clean.copy()
+    out[mask] = STAIN_PIXEL
+    return out
 
 
 def scripted_policy(env, press_depth: float = 0.015, stiffness_z: float = 200.0,
