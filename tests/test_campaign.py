@@ -273,3 +273,38 @@ phases = ["phase1"]
     assert set(trace["episode"]) == {0, 1} and "stiffness_2" in trace
     rise = json.loads((run_dir / "stiffness_rise.json").read_text())
     assert rise["unit"] == "1/s^2" and rise["episodes"] == 2  # value: None if no hit had a next
+
+
+def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from vicesbook.experiments.train import run_is_locked
+
+    steps = 30_000
+    plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
+    run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
+    proc = subprocess.Popen([sys.executable, "-m", "vicesbook", "campaign", "run", "--hours",
+                             "0.1", "--plan", str(plan.path), "--root", str(plan.root)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (run_dir / "metrics.csv").exists():
+        time.sleep(0.2)
+    time.sleep(1.0)  # a few iterations in
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    for _ in range(50):  # the item process dies with its parent and releases the run's lock
+        if not run_is_locked(run_dir):
+            break
+        time.sleep(0.1)
+    assert not run_is_locked(run_dir)
+    assert not (run_dir / "done.json").exists() and (run_dir / "checkpoint.pt").exists()
+    run_campaign(hours=0.1, plan=plan, verbose=False)
+    resumed = pd.read_csv(run_dir / "metrics.csv")
+    train("toy", steps=steps, out=tmp_path / "full", workers=0, show_progress=False,
+          ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1, "minibatches": 2,
+                       "norm_reward": False})
+    full = pd.read_csv(tmp_path / "full" / "metrics.csv")
+    pd.testing.assert_frame_equal(resumed.drop(columns=WALL_CLOCK), full.drop(columns=WALL_CLOCK))

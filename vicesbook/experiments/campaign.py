@@ -451,6 +451,18 @@ def _item_command(plan: Plan, item: Item, deadline: float) -> list[str]:
             str(plan.path), "--root", str(plan.root), "--deadline", repr(deadline)]
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: ask Linux to SIGKILL it when the campaign process dies (a
+    ``kill -9`` of ``campaign run`` then stops its items too, instead of leaving them training
+    and holding their runs' locks; their last checkpoint is whole, so the next run resumes)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: items then run on to their deadline
+        pass
+
+
 def _run_subprocess(cmd: list[str], log: str, kill_at: float) -> tuple[int, str]:
     """Run ``cmd`` (its output appended to ``log``); SIGTERM at ``kill_at`` as a last resort
     (trainings stop themselves before their deadline). Returns (exit code, last stderr line)."""
@@ -459,7 +471,8 @@ def _run_subprocess(cmd: list[str], log: str, kill_at: float) -> tuple[int, str]
         out.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")
         out.flush()
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, text=True,
-                                env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+                                env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+                                preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         try:
             _, err = proc.communicate(timeout=max(1.0, kill_at - time.time()))
         except subprocess.TimeoutExpired:
