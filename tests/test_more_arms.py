@@ -146,17 +146,6 @@ def test_critically_damped_step_with_the_papers_decoupled_form(robot, axis):
 
 
 @pytest.mark.parametrize("robot", MORE_ARMS)
-@pytest.mark.parametrize("tool", [None, "closed_gripper", "wiping_tool"])
-def test_tool_frame_at_home_is_x_forward_z_down(robot, tool):
-    rig = Rig(robot, tool)
-    mujoco.mj_forward(rig.model, rig.data)
-    s = rig.reader.read(rig.data)
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, s.ee_quat_world)
-    np.testing.assert_allclose(R.reshape(3, 3), np.diag([1.0, -1.0, -1.0]), atol=2e-3)
-
-
-@pytest.mark.parametrize("robot", MORE_ARMS)
 def test_home_pose_is_within_joint_ranges_and_in_front(robot):
     rig = Rig(robot, "wiping_tool")
     mujoco.mj_forward(rig.model, rig.data)

@@ -6,6 +6,7 @@ import pytest
 
 from conftest import ROBOTS, Rig
 from vicesbook.robots import INTEGRATOR, PHYSICS_TIMESTEP, arm_spec
+from vicesbook.robots.specs import ARMS
 
 LIMITS = {"panda": [80, 80, 80, 80, 80, 12, 12], "sawyer": [80, 80, 40, 40, 9, 9, 9]}
 
@@ -25,7 +26,7 @@ def test_motors_are_pure_torque_with_documented_limits(robot):
     np.testing.assert_allclose(m.dof_armature, arm_spec(robot).armature)
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("robot", list(ARMS))  # all seven arms
 @pytest.mark.parametrize("tool", [None, "closed_gripper", "wiping_tool"])
 def test_tool_frame_at_home_is_the_same_for_every_arm(robot, tool):
     """x forward, z down: tasks defined relative to the tool's home pose transfer across arms."""
