@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from vicesbook.experiments.campaign import (PLAN_PATH, bootstrap_ci, evaluate_condition,
-                                            findings, load_plan, regenerate_tables, run_campaign,
-                                            status_table, work_items)
+                                            findings, gate, load_plan, regenerate_tables,
+                                            run_campaign, status_table, work_items)
 from vicesbook.experiments.train import load_checkpoint, train
 
 WALL_CLOCK = ["charts/fps", "charts/rollout_fps"]
@@ -243,10 +243,20 @@ def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(t
     proof = trains[0].run_dir(plan)
     proof.mkdir(parents=True)
     (proof / "done.json").write_text("{}")
-    for level, expected in ((0.5, "blocked"), (0.8, "pending")):  # the plan's level: 0.7
-        pd.DataFrame({"episode/success": [0.1] * 5 + [level] * 10}).to_csv(proof / "metrics.csv")
-        states = status_table(plan).set_index("item")["state"]
-        assert states[others[0].id] == expected
+    # the plan's conditions over the last 10 iterations: wiped >= 0.7, contact force < 40 N
+    for level, force, expected in ((0.5, 30.0, "blocked"), (0.8, 61.5, "blocked"),
+                                   (0.8, 30.0, "pending")):
+        pd.DataFrame({"episode/success": [0.1] * 5 + [level] * 10,
+                      "episode/force_mean_contact": [90.0] * 5 + [force] * 10}
+                     ).to_csv(proof / "metrics.csv")
+        table = status_table(plan).set_index("item")
+        assert table.loc[others[0].id, "state"] == expected
+    pd.DataFrame({"episode/success": [0.8] * 10, "episode/force_mean_contact": [61.5] * 10}
+                 ).to_csv(proof / "metrics.csv")
+    assert gate(plan, others[0]) == (False, "the proof run phase1/wiping/vices/s0 reached "
+                                     "episode/force_mean_contact 61.500 >= 40 (last 10 "
+                                     "iterations): find out why before spending the other runs")
+    states = status_table(plan).set_index("item")["state"]
     assert states["phase1/door/vices/s0"] == "pending"  # other tasks are never gated
 
 

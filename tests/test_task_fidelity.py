@@ -250,6 +250,34 @@ def test_door_force_penalty_is_the_time_averaged_excess_over_the_payload():
     assert -0.2 < total < 0  # ...but lasts a few substeps: a small penalty, not a step's worth
 
 
+@pytest.mark.parametrize("form", wiping.FORCE_PENALTIES)
+def test_wiping_force_penalty_follows_its_form(form):
+    """lineage (default): 0.001 per N of the whole force in substeps over the payload, averaged
+    over the step; excess: 0.05 per payload of excess. ee_high's scripted press crosses 40 N."""
+    env = make("wiping", "panda", "ee_high", seed=0, observation="lowdim", force_penalty=form)
+    task = env.task
+    ts = env.reset()
+    penalised = 0
+    while not ts.last():
+        ts = env.step(wiping.scripted_policy(env))
+        f = task.meters.forces[-25:]
+        over = f > PAYLOAD
+        if form == "lineage":
+            expected = -wiping.FORCE_PER_NEWTON * np.where(over, f, 0.0).mean()
+            if over.any():  # the whole force counts: at least 0.04 per substep over 40 N
+                assert expected <= -0.001 * PAYLOAD * over.sum() / 25
+        else:
+            expected = -wiping.FORCE_WEIGHT * np.where(over, f - PAYLOAD, 0.0).mean() / PAYLOAD
+        assert task.last_reward_terms["force"] == pytest.approx(expected, abs=1e-12)
+        penalised += over.any()
+    assert penalised > 10 and task.meters.force_max > PAYLOAD
+
+
+def test_wiping_force_penalty_names_its_forms():
+    with pytest.raises(ValueError, match="force_penalty 'bogus'.*lineage, excess"):
+        make("wiping", "panda", "vices", observation="lowdim", force_penalty="bogus")
+
+
 # --- via-points on the swept path ---------------------------------------------------------------
 def test_segment_check_sees_a_pass_between_endpoints():
     a, b = np.array([0.0, -0.08, 0.0]), np.array([0.0, 0.08, 0.0])

@@ -162,10 +162,26 @@ def training_items(plan: Plan) -> list[Item]:
     return sorted(items, key=lambda it: first.index(it.id) if it.id in first else len(first))
 
 
+def gate_conditions(spec: dict) -> list[tuple[str, str, float]]:
+    """A gate's conditions as (column, "at_least" | "below", value): ``conditions = [{column,
+    at_least | below}, ...]``, or the short form ``column`` and ``level`` (at least)."""
+    if "conditions" not in spec:
+        return [(spec.get("column", "episode/success"), "at_least", float(spec["level"]))]
+    out = []
+    for c in spec["conditions"]:
+        kinds = [k for k in ("at_least", "below") if k in c]
+        if "column" not in c or len(kinds) != 1:
+            raise ValueError(f"plan order.gates condition {c!r}: give a column and exactly one "
+                             "of at_least, below")
+        out.append((c["column"], kinds[0], float(c[kinds[0]])))
+    return out
+
+
 def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     """Whether ``order.gates`` lets a training item of this task start: a gate names a proof run
-    and a level that its training curve (``column``, the mean over its last ``window``
-    iterations) must reach once it is finished, before the task's other runs may spend CPU."""
+    and conditions on its training curves (each curve's mean over the last ``window``
+    iterations, e.g. wiped fraction at least 0.7 and mean contact force below 40 N) that must
+    hold once it is finished, before the task's other runs may spend CPU."""
     spec = plan.data.get("order", {}).get("gates", {}).get(item.task)
     if not spec or item.kind == "eval" or item.run_id == spec["run"]:
         return True, ""
@@ -175,12 +191,18 @@ def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     run_dir = proof.run_dir(plan)
     if not (run_dir / "done.json").exists():
         return False, f"waits for the proof run {proof.id}"
-    curve = pd.read_csv(run_dir / "metrics.csv")[spec.get("column", "episode/success")]
-    level = float(curve.dropna().tail(int(spec.get("window", 10))).mean())
-    if level >= float(spec["level"]):
+    metrics = pd.read_csv(run_dir / "metrics.csv")
+    window = int(spec.get("window", 10))
+    failed = []
+    for column, kind, value in gate_conditions(spec):
+        level = float(metrics[column].dropna().tail(window).mean())
+        ok = level >= value if kind == "at_least" else level < value
+        if not ok:
+            failed.append(f"{column} {level:.3f} {'<' if kind == 'at_least' else '>='} {value:g}")
+    if not failed:
         return True, ""
-    return False, (f"the proof run {proof.id} reached {level:.3f} < {spec['level']}: "
-                   "find out why before spending the other runs")
+    return False, (f"the proof run {proof.id} reached {'; '.join(failed)} (last {window} "
+                   "iterations): find out why before spending the other runs")
 
 
 def eval_items(plan: Plan, run: Item) -> list[Item]:

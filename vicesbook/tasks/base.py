@@ -436,6 +436,7 @@ class ControlledTask(composer.Task):
             self.step_start_energy = self.meters.energy
             self.step_force_max = 0.0
             self.step_force_excess = 0.0
+            self.step_force_over = 0.0
             self.step_contact_substeps = 0
         m = self.meters
         tau, state = ctrl.last_torque, ctrl.last_state
@@ -448,8 +449,9 @@ class ControlledTask(composer.Task):
             self.step_contact_substeps += 1
             if force > self.step_force_max:
                 self.step_force_max = force
-            if force > PAYLOAD:  # time-averaged excess over the payload, in payload units
+            if force > PAYLOAD:  # time-averaged, over the payload: the excess in payload units,
                 self.step_force_excess += (force - PAYLOAD) / (PAYLOAD * ctrl.n_substeps)
+                self.step_force_over += force / ctrl.n_substeps  # and the whole force, in N
             if (self._safety_stop_force is not None and force > self._safety_stop_force
                     and not m.safety_stops):  # panda_real: stop, end the episode at this step
                 m.safety_stops = 1

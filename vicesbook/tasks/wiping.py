@@ -24,10 +24,17 @@ Reward per control step (terms in ``task.last_reward_terms``):
 * ``complete``: ``COMPLETION_BONUS`` once, when the last element is wiped (the episode ends);
 * ``contact``: ``CONTACT_REWARD`` x the fraction of the step's 25 physics steps in which the pad
   touches the table (any contact force);
-* ``force``: ``-FORCE_WEIGHT`` x the step's time-averaged excess over the payload,
-  ``mean_k max(0, F_k - 40 N) / 40 N`` over the 25 physics steps k, F the summed contact-force
-  magnitude of :mod:`vicesbook.tasks.base`: every substep above 40 N counts, in proportion to
-  its excess and duration (a 1-substep spike costs 1/25 of the same force held for the step);
+* ``force`` (``force_penalty="lineage"``, the default): ``-FORCE_PER_NEWTON`` x the step's
+  time-averaged force over the payload, ``mean_k F_k [F_k > 40 N]`` over the 25 physics steps k,
+  F the summed contact-force magnitude of :mod:`vicesbook.tasks.base`. This is the form of the
+  paper's code lineage (its wiping environment subtracts ``excess_force_penalty_mul *
+  total_force`` in every step whose force exceeds ``pressure_threshold_max``, 0.05 per N with 50
+  per wiped element): the *whole* force is penalised once the payload is exceeded, 0.001 per N
+  in our units of 1 per element, per step. Holding 41 N costs 0.041 a step, 60 N 0.06;
+  anything up to the payload costs nothing. ``force_penalty="excess"`` is this project's earlier
+  form, ``-FORCE_WEIGHT`` x ``mean_k max(0, F_k - 40 N) / 40 N`` (0.05: 41 N costs 0.00125 a
+  step, 60 N 0.025): 33 times weaker just above the payload, so weak that the first vices proof
+  learned to press with a mean of 61.5 N in contact (issue 11; the door keeps this form);
 * ``unsafe``: ``-UNSAFE_PENALTY`` at a joint limit or an arm-link (non-tool) contact with the
   table, and the episode terminates;
 * ``diverged``: ``-DIVERGENCE_PENALTY`` = ``-UNSAFE_PENALTY`` if the physics diverges (the episode
@@ -93,7 +100,9 @@ WIPE_FORCE_THRESHOLD = 10.0
 WIPE_REWARD = 1.0
 COMPLETION_BONUS = 10.0
 CONTACT_REWARD = 0.01
-FORCE_WEIGHT = 0.05
+FORCE_PENALTIES = ("lineage", "excess")
+FORCE_PER_NEWTON = 0.001  # 1/N per step, force_penalty="lineage": 0.05 / 50 of the lineage
+FORCE_WEIGHT = 0.05  # per payload of excess per step, force_penalty="excess"
 UNSAFE_PENALTY = 10.0
 DIVERGENCE_PENALTY = UNSAFE_PENALTY  # the harshest termination penalty of the task
 TIME_LIMIT = 15.0  # s: 300 control steps
@@ -187,7 +196,11 @@ class SurfaceWiping(ControlledTask):
                  start_noise: float = START_NOISE, joint_observations: bool = False,
                  image_pipeline: str = "sim", table_drop: float | None = None,
                  table_friction: float | None = None,
-                 start_offset: tuple[float, float] | None = None) -> None:
+                 start_offset: tuple[float, float] | None = None,
+                 force_penalty: str = "lineage") -> None:
+        if force_penalty not in FORCE_PENALTIES:
+            raise ValueError(f"unknown force_penalty {force_penalty!r}; choose one of "
+                             f"{', '.join(FORCE_PENALTIES)}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"unknown observation {observation!r}; choose one of "
                              f"{', '.join(OBSERVATIONS)}")
@@ -200,6 +213,7 @@ class SurfaceWiping(ControlledTask):
         # still made, so the stain of a seed is the same either way): the sim-to-real protocol
         # runs every trial on one table from one start.
         self.observation = observation
+        self.force_penalty = force_penalty
         self.image_pipeline = image_pipeline
         self.fixed_table_drop = table_drop
         self.fixed_friction = table_friction
@@ -322,7 +336,8 @@ class SurfaceWiping(ControlledTask):
             "wipe": WIPE_REWARD * newly,
             "complete": COMPLETION_BONUS if (newly and n_wiped == N_ELEMENTS) else 0.0,
             "contact": CONTACT_REWARD * self._pad_contact_substeps / self.controller.n_substeps,
-            "force": -FORCE_WEIGHT * self.step_force_excess,
+            "force": (-FORCE_PER_NEWTON * self.step_force_over if self.force_penalty == "lineage"
+                      else -FORCE_WEIGHT * self.step_force_excess),
             "unsafe": -UNSAFE_PENALTY if unsafe else 0.0,
         }
 
