@@ -59,7 +59,8 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
                                                               ("eval", "panda"),
                                                               ("eval", "sawyer")]
     wiping = next(t for t in first if t.task == "wiping")
-    assert wiping.task_options == {"observation": "image"} and wiping.profile == "paper"
+    assert wiping.task_options == {"observation": "image", "force_penalty": "lineage"}
+    assert wiping.profile == "paper"
     abl = next(t for t in first if t.phase == "ablation")
     assert abl.profile == "vicesbook" and abl.action_space == "vices"
     p2 = next(t for t in first if t.phase == "phase2")
@@ -73,7 +74,9 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
     assert list(claims["claim"]) == list(range(1, 11))
     assert set(claims["verdict"]) == {"insufficient data"}
     status = status_table(plan)
-    assert set(status["state"]) == {"pending", "blocked"}
+    assert set(status["state"]) == {"pending", "blocked", "skipped"}
+    skipped = status[status["state"] == "skipped"]  # only joint-space policies on the UR5e
+    assert set(skipped["robot"]) == {"ur5e"} and skipped["note"].str.contains("6-joint").all()
 
 
 def test_bootstrap_ci_on_constructed_numbers():
@@ -318,3 +321,15 @@ def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly
                        "norm_reward": False})
     full = pd.read_csv(tmp_path / "full" / "metrics.csv")
     pd.testing.assert_frame_equal(resumed.drop(columns=WALL_CLOCK), full.drop(columns=WALL_CLOCK))
+
+
+def test_joint_space_policies_skip_arms_with_another_number_of_joints(tmp_path):
+    plan = load_plan(PLAN_PATH, root=tmp_path)
+    table = status_table(plan).set_index("item")
+    ur5e = table.loc["eval:phase1/path_following/joint_torque/s0:ur5e"]  # 6 joints, Panda 7
+    assert ur5e["state"] == "skipped" and "6-joint ur5e" in ur5e["note"]
+    for item in ("eval:phase1/path_following/joint_torque/s0:iiwa",  # 7 joints
+                 "eval:phase1/path_following/vices/s0:ur5e"):  # end-effector space
+        assert table.loc[item, "state"] == "blocked"  # waits for its run
+    from vicesbook.experiments.campaign import execute_item
+    assert execute_item(plan, "eval:phase1/path_following/joint_torque/s0:ur5e") == "skipped"

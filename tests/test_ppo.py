@@ -80,6 +80,19 @@ def test_worker_processes_do_not_change_the_result(tmp_path):
     pd.testing.assert_frame_equal(a.drop(columns=WALL_CLOCK), b.drop(columns=WALL_CLOCK))
 
 
+def test_the_learner_stepping_a_group_itself_does_not_change_the_result(tmp_path):
+    from vicesbook.rl.workers import EnvSpec, VecEnv, default_layout
+    assert default_layout(4, cores=2) == (1, True)  # one worker + the learner: 2 processes
+    assert default_layout(4, cores=16) == (3, True) and default_layout(4, cores=1) == (0, False)
+    a = train("toy", steps=2000, out=tmp_path / "w0", workers=0, ppo_options=TOY,
+              show_progress=False)
+    b = train("toy", steps=2000, out=tmp_path / "auto", workers=None, ppo_options=TOY,
+              show_progress=False)  # this machine's default layout
+    pd.testing.assert_frame_equal(a.drop(columns=WALL_CLOCK), b.drop(columns=WALL_CLOCK))
+    with pytest.raises(ValueError, match="learner_steps needs 1 <= workers < num_envs"):
+        VecEnv(EnvSpec("toy"), 2, workers=2, learner_steps=True)
+
+
 def test_resume_reproduces_the_uninterrupted_table(tmp_path):
     full = _toy(tmp_path, "full", steps=3000)
     part = _toy(tmp_path, "part", steps=3000, stop_after_iterations=6)

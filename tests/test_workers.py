@@ -54,15 +54,18 @@ def _run_script(body: str, tmp_path: Path, timeout: float = TIMEOUT) -> tuple[st
 
 
 @needs_profile
-def test_image_task_trains_two_iterations_with_two_workers(tmp_path):
+@pytest.mark.parametrize("workers", [2, None], ids=["two_workers", "default_layout"])
+def test_image_task_trains_two_iterations_with_workers(tmp_path, workers):
+    # None: this machine's default layout; with 2+ cores the learner renders its own group
+    # after the workers were forked
     out, took = _run_script(f"""
         from vicesbook.experiments.train import train
-        table = train(task="wiping", workers=2, steps=32, out={str(tmp_path / 'w')!r},
+        table = train(task="wiping", workers={workers!r}, steps=32, out={str(tmp_path / 'w')!r},
                       ppo_options={TINY!r}, show_progress=False)
         print("ITERATIONS", len(table))
     """, tmp_path)
     assert "ITERATIONS 2" in out
-    print(f"wiping (image), 2 workers, 2 iterations: {took:.1f} s")
+    print(f"wiping (image), workers={workers}, 2 iterations: {took:.1f} s")
 
 
 def test_image_env_over_two_workers_after_the_parent_rendered(tmp_path):

@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --resume: change the run's total to --steps (without it a "
                         "different total is refused)")
     t.add_argument("--workers", type=_non_negative, default=None,
-                   help="worker processes (0: in-process; default: one per environment)")
+                   help="worker processes (0: in-process; default: one process per core, "
+                        "the learner's included)")
     t.add_argument("--task-options", type=_json, default={},
                    help='JSON object of task options, e.g. \'{"observation": "lowdim"}\'')
     t.add_argument("--ppo", type=_json, default={}, help="JSON object of PPOConfig overrides")

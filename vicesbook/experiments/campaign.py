@@ -272,6 +272,22 @@ def _run_item(plan: Plan, item: Item) -> Item:
                 if x.task == item.task and x.action_space == item.action_space)
 
 
+def transfer_not_applicable(plan: Plan, item: Item) -> str:
+    """Why an evaluation cannot run at all ("" if it can): a joint-space policy outputs one
+    command per joint of the arm it was trained on, so it cannot drive an arm with another
+    number of joints (a 7-joint Panda policy on the 6-joint UR5e); end-effector policies can."""
+    from vicesbook.control import JOINT_SPACES
+    from vicesbook.robots import arm_spec
+    trained = plan.data["defaults"].get("robot", "panda")
+    if item.action_space not in JOINT_SPACES:
+        return ""
+    n_trained, n_eval = len(arm_spec(trained).joints), len(arm_spec(item.robot).joints)
+    if n_trained == n_eval:
+        return ""
+    return (f"not applicable: a {item.action_space} policy of the {n_trained}-joint {trained} "
+            f"has no command for the {n_eval}-joint {item.robot}")
+
+
 def item_state(plan: Plan, item: Item) -> tuple[str, str]:
     """``(state, note)`` of an item, read from its run directory: done, running (another
     process trains it now), partial (a checkpoint, not finished), pending, blocked (waits for
@@ -281,6 +297,9 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
     if item.kind == "eval":
         if _eval_path(plan, item).exists():
             return "done", ""
+        why = transfer_not_applicable(plan, item)
+        if why:
+            return "skipped", why
         failed = _read_json(run_dir / f"failed_eval_{item.robot}.json")
         if failed:
             return "failed", failed.get("error", "")
@@ -373,9 +392,21 @@ def _item_seconds(plan: Plan, item: Item, rates: dict, remaining_steps: int | No
 
 
 def _iteration_seconds(plan: Plan, item: Item, rates: dict) -> float:
+    """One iteration's seconds: the run's own last measured rate if it has one (what
+    :func:`vicesbook.experiments.train.train` itself checks against the deadline, so that the
+    scheduler does not start a run that would stop at once), else the task's rate."""
     ppo = plan.data["ppo"]
-    rollout = ppo.get("rollout_steps") or 5 * EPISODE_STEPS.get(item.task, 300)
-    return int(ppo.get("num_envs", 4)) * rollout / _rate(rates, item.task)
+    batch = int(ppo.get("num_envs", 4)) * (ppo.get("rollout_steps")
+                                            or 5 * EPISODE_STEPS.get(item.task, 300))
+    metrics = item.run_dir(plan) / "metrics.csv"
+    if item.kind != "eval" and metrics.exists():
+        try:
+            fps = pd.read_csv(metrics, usecols=["charts/fps"])["charts/fps"].dropna()
+        except (ValueError, pd.errors.EmptyDataError):
+            fps = pd.Series(dtype=float)
+        if len(fps) and fps.iloc[-1] > 0:
+            return batch / float(fps.iloc[-1])
+    return batch / _rate(rates, item.task)
 
 
 def status_table(plan: Plan | None = None) -> pd.DataFrame:
@@ -425,6 +456,9 @@ def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str
     defaults = plan.data["defaults"]
     rates = measured_rates(plan)
     if item.kind == "eval":
+        why = transfer_not_applicable(plan, item)
+        if why:
+            return "skipped"  # nothing to write: the state is derived from the plan
         tr = plan.data.get("transfer", {})
         # vices on path following: also the per-step trace, for claim 10 (paper Fig. 4)
         traced = item.task == "path_following" and item.action_space == "vices"

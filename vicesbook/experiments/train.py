@@ -192,7 +192,8 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
         steps: total environment steps (>= 1).
         out: run directory.
         resume: continue from ``out/checkpoint.pt`` (error if it belongs to another run).
-        workers: worker processes (None: one per environment; 0: in-process).
+        workers: worker processes (0: in-process; None: one process per core, the learner's
+            included: see :func:`vicesbook.rl.workers.default_layout`).
         task_options: options for the task constructor.
         ppo_options: overrides of :class:`PPOConfig` fields.
         progress: called with each iteration's metrics row (e.g. a notebook's live plot).

@@ -1,4 +1,5 @@
-"""Rollout workers: environments stepped in parallel processes, one per core by default.
+"""Rollout workers: environments stepped in parallel processes, one per core by default
+(the learner's process being one of them, see :func:`default_layout`).
 
 An :class:`EnvSpec` names what to build (a task from :func:`vicesbook.tasks.make`, or the toy
 task), so that worker processes can build their own copy. :class:`VecEnv` flattens dict
@@ -14,8 +15,8 @@ context (the wiping task renders its 48x48 camera image at construction and at e
 inherits the driver's state without its threads and hangs in its own first render (issue 11:
 both workers in ``futex`` waits for 500 s). So:
 
-* with workers, the parent builds *no* environment: the workers start first, and worker 0
-  reports the shapes (``obs_dim``, ``act_dim``, ``image_shape``, ``episode_steps``) read from
+* with workers, the parent builds no environment before they have started (with
+  ``learner_steps`` it builds its own group just after), and worker 0 reports the shapes (``obs_dim``, ``act_dim``, ``image_shape``, ``episode_steps``) read from
   ``observation_spec()`` / ``action_spec()`` of its own environment, without a reset;
 * the start method is ``fork`` (fast, needs no ``__main__`` guard) unless the parent already
   holds rendering state (driver threads such as Mesa's ``llvmpipe-N``, e.g. a notebook that
@@ -188,22 +189,48 @@ def _raise_worker_error(err: dict, what: str):
                        f"{err['traceback']}")
 
 
+def default_layout(num_envs: int, cores: int | None = None) -> tuple[int, bool]:
+    """``(workers, learner_steps)`` when none is asked for: one process per core, the learner
+    being one of them (``cores - 1`` workers, at most ``num_envs - 1``, and the learner steps
+    the last group), or everything in-process on one core. Measured on 2 cores (door / vices,
+    4 environments, ``tests/benchmarks/bench_training.py``): 1 worker + learner 900 training
+    samples/s, 2 workers beside the learner 709 (three busy processes on two cores),
+    in-process 699."""
+    cores = len(os.sched_getaffinity(0)) if cores is None else cores
+    workers = min(num_envs, cores) - 1
+    return (workers, True) if workers >= 1 else (0, False)
+
+
 class VecEnv:
-    """``num_envs`` environments over ``workers`` processes (0: in-process)."""
+    """``num_envs`` environments over ``workers`` processes (0: in-process).
+
+    ``learner_steps=True`` (with ``workers >= 1``): the calling process steps the last group of
+    environments itself while the workers step theirs, so that ``workers`` processes plus the
+    learner share ``workers + 1`` groups; on a 2-core machine ``workers=1, learner_steps=True``
+    keeps both cores busy with two processes instead of three (see
+    ``tests/benchmarks/bench_training.py``). The environments, their seeds and their order are
+    the same either way, so results do not change."""
 
     def __init__(self, spec: EnvSpec, num_envs: int, workers: int | None = None,
-                 start_method: str | None = None, start_timeout: float = 600.0) -> None:
+                 start_method: str | None = None, start_timeout: float = 600.0,
+                 learner_steps: bool = False) -> None:
         self.spec, self.num_envs = spec, num_envs
-        workers = min(num_envs, len(os.sched_getaffinity(0))) if workers is None else workers
-        self.workers = workers
-        self.start_method = None
+        if workers is None:
+            workers, learner_steps = default_layout(num_envs)
+        if learner_steps and not 1 <= workers < num_envs:
+            raise ValueError(f"learner_steps needs 1 <= workers < num_envs ({num_envs}), got "
+                             f"workers={workers}")
+        self.workers, self.learner_steps = workers, learner_steps
+        self.start_method, self._own = None, []
         if workers == 0:
             self._local = _Runner(spec, list(range(num_envs)))
             self._groups = [list(range(num_envs))]
             self._set_shapes(describe(self._local.envs[0]))
             return
         self._local = None
-        self._groups = [list(g) for g in np.array_split(np.arange(num_envs), workers)]
+        groups = [list(g) for g in np.array_split(np.arange(num_envs), workers + learner_steps)]
+        self._groups = groups[:workers]
+        self._own = groups[workers] if learner_steps else []
         # the workers start before the parent builds any environment (see the module docstring)
         self.start_method = choose_start_method(start_method)
         ctx = mp.get_context(self.start_method)
@@ -217,6 +244,8 @@ class VecEnv:
                 self._conns.append(parent)
                 self._procs.append(proc)
             infos = [self._recv(k, "start", start_timeout) for k in range(len(self._conns))]
+            if self._own:  # built after the workers started (see the module docstring)
+                self._mine = _Runner(spec, self._own)
         except BaseException:
             self._terminate()
             raise
@@ -268,9 +297,11 @@ class VecEnv:
         else:
             for conn, group in zip(self._conns, self._groups):
                 conn.send((cmd, [per_env[i] for i in group]))
+            own = getattr(self._mine, cmd)([per_env[i] for i in self._own]) if self._own else []
             results = []
             for k in range(len(self._conns)):
                 results += self._recv(k, cmd)
+            results += own  # the last group: environment order is kept
         return results
 
     def reset(self, seeds: list[int]):
@@ -290,6 +321,8 @@ class VecEnv:
         if self._local is not None:
             self._local.close()
             return
+        if self._own:
+            self._mine.close()
         for conn in self._conns:
             try:
                 conn.send(("close", None))
