@@ -392,3 +392,21 @@ def test_evaluate_trace_decodes_the_actions_of_a_vices_policy(tmp_path):
     assert np.all((k >= 10.0 - 1e-9) & (k <= 300.0 + 1e-9))  # decoded into VICES's range
     assert {"delta_pos_0", "damping_ratio_5", "ee_pos_2", "n_hit", "reward"} <= set(trace)
     np.testing.assert_allclose(trace["reward"].sum(), table["return"].iloc[0])
+
+
+@pytest.mark.parametrize("init", [True, False])
+def test_the_first_rollout_is_centred_on_its_reset_observations(init):
+    from vicesbook.rl.ppo import PPO
+    from vicesbook.rl.workers import EnvSpec, VecEnv
+    env = VecEnv(EnvSpec("toy"), 4, workers=0)
+    learner = PPO(PPOConfig(num_envs=4, rollout_steps=50, minibatches=4, total_steps=400,
+                            norm_obs_init=init), env, env.episode_steps)
+    seeds = [int(np.random.SeedSequence([0, 0, i]).generate_state(1)[0]) for i in range(4)]
+    raw, _ = env.reset(seeds)  # what collect() sees first: the seeds of iteration 0
+    data, _ = learner.collect()
+    first = data["obs"][0]  # the normalised observations the first step acted on
+    expected = (raw - raw.mean(0)) if init else raw  # unit-variance prior either way
+    np.testing.assert_allclose(first, expected / np.sqrt(1 + 1e-8), atol=1e-12)
+    if init:
+        assert np.abs(first.mean(0)).max() < 1e-12 and np.abs(raw.mean(0)).max() > 1e-3
+    env.close()

@@ -65,6 +65,13 @@ class PPOConfig:
         hidden: MLP hidden sizes (tanh) of the actor and the critic.
         init_log_std: initial log standard deviation of the Gaussian policy.
         norm_obs: normalise low-dimensional observations by running mean / std (clipped +-10).
+        norm_obs_init: centre the first rollout on its reset observations: the running mean
+            starts at their mean (the variance keeps its prior of 1: four starts cannot estimate
+            a scale), so that the first iteration does not train on uncentred observations (a
+            tool height of ~1 m, quaternion components of ~0.7). False: the first rollout sees
+            the raw observations (mean 0, variance 1 priors), as the reproduction campaign does
+            (``data/campaign/plan.toml``: its runs keep one PPO version). Only iteration 0 is
+            affected; from its update on the statistics are those of the rollouts.
         norm_reward: divide rewards by the running std of the discounted return.
         seed: seeds torch, the environments and everything random.
         torch_threads: torch intra-op threads in the learner.
@@ -87,6 +94,7 @@ class PPOConfig:
     hidden: tuple[int, ...] = (64, 64)
     init_log_std: float = -0.5
     norm_obs: bool = True
+    norm_obs_init: bool = True
     norm_reward: bool = True
     seed: int = 0
     torch_threads: int = 1
@@ -330,6 +338,8 @@ class PPO:
         seeds = [int(np.random.SeedSequence([cfg.seed, self.iteration_done, i]).generate_state(1)[0])
                  for i in range(N)]
         obs, image = env.reset(seeds)
+        if self.iteration_done == 0 and cfg.norm_obs and cfg.norm_obs_init:
+            self.obs_rms.mean = np.asarray(obs, dtype=np.float64).mean(0)
         buf = {k: [] for k in ("obs", "raw_obs", "image", "action", "logp", "value", "reward",
                                "ret", "next_value", "term", "end")}
         ret = np.zeros(N)
