@@ -410,3 +410,20 @@ def test_the_first_rollout_is_centred_on_its_reset_observations(init):
     if init:
         assert np.abs(first.mean(0)).max() < 1e-12 and np.abs(raw.mean(0)).max() > 1e-3
     env.close()
+
+
+def test_the_bfloat16_encoder_agrees_with_float32_to_its_precision():
+    from vicesbook.rl.ppo import Agent
+    torch.manual_seed(0)
+    a = Agent(13, 7, (64, 64), -0.5, (48, 48, 3), "float32")
+    b = Agent(13, 7, (64, 64), -0.5, (48, 48, 3), "bfloat16")
+    b.load_state_dict(a.state_dict())
+    gen = torch.Generator().manual_seed(1)
+    img = torch.randint(0, 256, (8, 48, 48, 3), dtype=torch.uint8, generator=gen)
+    fa, fb = a.encoder(img), b.encoder(img)
+    assert fb.dtype == torch.float32 and b.encoder.conv[0].weight.dtype == torch.float32
+    # bfloat16 keeps 8 bits of mantissa: agreement to ~1 % of the features' scale, not exact
+    scale = fa.abs().max()
+    assert 0 < (fa - fb).abs().max() < 0.02 * scale
+    with pytest.raises(ValueError, match="cnn_precision 'half'.*float32, bfloat16"):
+        PPOConfig(cnn_precision="half")

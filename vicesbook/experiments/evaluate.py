@@ -31,7 +31,8 @@ class Policy:
             cfg = PPOConfig.from_dict(ckpt["ppo_config"])
             self.config, self.env_spec = cfg, ckpt["env_spec"]
             self.agent = Agent(ckpt["obs_dim"], ckpt["act_dim"], cfg.hidden, cfg.init_log_std,
-                               tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None)
+                               tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None,
+                               cfg.cnn_precision)
             self.agent.load_state_dict(ckpt["learner"]["agent"])
         except (KeyError, ValueError, RuntimeError) as e:
             raise ValueError(f"{where} was written by a vicesbook whose checkpoint format differs "

@@ -36,6 +36,9 @@ import torch
 from torch import nn
 
 
+CNN_PRECISIONS = ("float32", "bfloat16")
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO hyper-parameters (defaults: the VICES lineage's baselines ppo2 template: 1024 steps per
@@ -75,6 +78,9 @@ class PPOConfig:
         norm_reward: divide rewards by the running std of the discounted return.
         seed: seeds torch, the environments and everything random.
         torch_threads: torch intra-op threads in the learner.
+        cnn_precision: ``float32`` (default) or ``bfloat16`` (image tasks: the encoder under
+            CPU autocast, ~2.5x faster updates on CPUs with AMX / AVX512-BF16; see
+            :class:`ImageEncoder`).
     """
 
     total_steps: int = 1_000_000
@@ -98,8 +104,12 @@ class PPOConfig:
     norm_reward: bool = True
     seed: int = 0
     torch_threads: int = 1
+    cnn_precision: str = "float32"
 
     def __post_init__(self) -> None:
+        if self.cnn_precision not in CNN_PRECISIONS:
+            raise ValueError(f"unknown cnn_precision {self.cnn_precision!r}; choose one of "
+                             f"{', '.join(CNN_PRECISIONS)}")
         for name in ("total_steps", "num_envs", "epochs", "minibatches"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -174,10 +184,22 @@ def _mlp(sizes: list[int], out_gain: float) -> nn.Sequential:
 
 
 class ImageEncoder(nn.Module):
-    """48x48x3 uint8 -> 64 features: 3 conv layers (32-64-64, strides 2-2-1) and a linear."""
+    """48x48x3 uint8 -> 64 features: 3 conv layers (32-64-64, strides 2-2-1) and a linear.
 
-    def __init__(self, shape: tuple[int, int, int], features: int = 64) -> None:
+    ``precision="bfloat16"`` runs the convolutions and the linear layer under CPU autocast
+    (bfloat16 matmuls, float32 weights, optimiser and features out): on a CPU with AMX or
+    AVX512-BF16 a gradient step of 375 images takes 64-77 ms against 176 ms in float32
+    (``tests/benchmarks/bench_cnn.py``). Results differ from float32 at bfloat16's 3
+    significant digits, so it is a speed option; the reproduction campaign uses float32, as
+    the paper's TensorFlow code did."""
+
+    def __init__(self, shape: tuple[int, int, int], features: int = 64,
+                 precision: str = "float32") -> None:
         super().__init__()
+        if precision not in CNN_PRECISIONS:
+            raise ValueError(f"unknown cnn_precision {precision!r}; choose one of "
+                             f"{', '.join(CNN_PRECISIONS)}")
+        self.precision = precision
         h, w, c = shape
         self.conv = nn.Sequential(
             nn.Conv2d(c, 32, 5, stride=2), nn.ReLU(), nn.Conv2d(32, 64, 3, stride=2), nn.ReLU(),
@@ -187,16 +209,21 @@ class ImageEncoder(nn.Module):
         self.out = nn.Sequential(nn.Linear(n, features), nn.ReLU())
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return self.out(self.conv(image.permute(0, 3, 1, 2).float() / 255.0))
+        x = image.permute(0, 3, 1, 2).float() / 255.0
+        if self.precision == "float32":
+            return self.out(self.conv(x))
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return self.out(self.conv(x)).float()
 
 
 class Agent(nn.Module):
     """Gaussian actor (state-independent log-std) and critic, with an optional image encoder."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
-                 init_log_std: float, image_shape: tuple[int, int, int] | None = None) -> None:
+                 init_log_std: float, image_shape: tuple[int, int, int] | None = None,
+                 cnn_precision: str = "float32") -> None:
         super().__init__()
-        self.encoder = ImageEncoder(image_shape) if image_shape else None
+        self.encoder = ImageEncoder(image_shape, precision=cnn_precision) if image_shape else None
         width = obs_dim + (64 if image_shape else 0)
         self.actor = _mlp([width, *hidden, act_dim], 0.01)
         self.critic = _mlp([width, *hidden, 1], 1.0)
@@ -288,7 +315,7 @@ class PPO:
         self.config, self.env = config, vec_env
         torch.manual_seed(config.seed)
         self.agent = Agent(vec_env.obs_dim, vec_env.act_dim, config.hidden, config.init_log_std,
-                           vec_env.image_shape)
+                           vec_env.image_shape, config.cnn_precision)
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=config.lr, eps=1e-5)
         self.obs_rms = RunningMeanStd((vec_env.obs_dim,))
         self.ret_rms = RunningMeanStd(())
