@@ -193,9 +193,9 @@ def default_layout(num_envs: int, cores: int | None = None) -> tuple[int, bool]:
     """``(workers, learner_steps)`` when none is asked for: one process per core, the learner
     being one of them (``cores - 1`` workers, at most ``num_envs - 1``, and the learner steps
     the last group), or everything in-process on one core. Measured on 2 cores (door / vices,
-    4 environments, ``tests/benchmarks/bench_training.py``): 1 worker + learner 900 training
-    samples/s, 2 workers beside the learner 709 (three busy processes on two cores),
-    in-process 699."""
+    4 environments, ``tests/benchmarks/bench_training.py``, medians of 3): 1 worker + learner
+    1,041 training samples/s (91 % of its env-only rate), 2 workers beside the learner 800
+    (three busy processes on two cores), in-process 741."""
     cores = len(os.sched_getaffinity(0)) if cores is None else cores
     workers = min(num_envs, cores) - 1
     return (workers, True) if workers >= 1 else (0, False)
