@@ -259,6 +259,16 @@ def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(t
     assert gate(plan, others[0]) == (False, "the proof run phase1/wiping/vices/s0 reached "
                                      "episode/force_mean_contact 61.500 >= 40 (last 10 "
                                      "iterations): find out why before spending the other runs")
+    # a missing column, or fewer than `window` values, keeps the gate closed
+    pd.DataFrame({"episode/success": [0.9] * 10}).to_csv(proof / "metrics.csv")
+    assert gate(plan, others[0])[1].startswith(
+        "the proof run phase1/wiping/vices/s0 reached no column episode/force_mean_contact")
+    pd.DataFrame({"episode/success": [0.9] * 3, "episode/force_mean_contact": [20.0] * 3}
+                 ).to_csv(proof / "metrics.csv")
+    assert "has 3 values in the last 10 iterations" in gate(plan, others[0])[1]
+    pd.DataFrame({"episode/success": [0.9] * 10, "episode/force_mean_contact": [20.0] * 10}
+                 ).to_csv(proof / "metrics.csv")
+    assert gate(plan, others[0]) == (True, "")
     states = status_table(plan).set_index("item")["state"]
     assert states["phase1/door/vices/s0"] == "pending"  # other tasks are never gated
 

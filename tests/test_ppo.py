@@ -91,6 +91,41 @@ def test_the_learner_stepping_a_group_itself_does_not_change_the_result(tmp_path
     pd.testing.assert_frame_equal(a.drop(columns=WALL_CLOCK), b.drop(columns=WALL_CLOCK))
     with pytest.raises(ValueError, match="learner_steps needs 1 <= workers < num_envs"):
         VecEnv(EnvSpec("toy"), 2, workers=2, learner_steps=True)
+    # uneven groups (5 environments over 2 workers and the learner: 2, 2, 1), step by step
+    envs = [VecEnv(EnvSpec("toy"), 5, workers=0),
+            VecEnv(EnvSpec("toy"), 5, workers=2, learner_steps=True)]
+    outs = [e.reset(list(range(5)))[0] for e in envs]
+    np.testing.assert_array_equal(*outs)
+    rng = np.random.default_rng(0)
+    for _ in range(120):  # past the toy's episode ends (auto-reset)
+        action = rng.uniform(-1, 1, (5, envs[0].act_dim))
+        a, b = (e.step(action) for e in envs)
+        for x, y in zip(a[:7], b[:7]):  # observations, images, rewards, ends, final obs
+            if x is not None:
+                np.testing.assert_array_equal(x, y)
+        assert a[7] == b[7]  # the finished episodes' summaries
+    for e in envs:
+        e.close()
+    # environments that render keep the learner's process free of GL state by default
+    from vicesbook.rl.workers import spec_renders
+    assert spec_renders(EnvSpec("wiping")) and not spec_renders(EnvSpec("wiping", options={
+        "observation": "lowdim"})) and not spec_renders(EnvSpec("door"))
+    assert default_layout(4, cores=2, renders=True) == (2, False)
+
+
+def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
+    from vicesbook.experiments.train import upgrade_checkpoint
+    old = {"env_spec": {"task": "wiping", "options": {"observation": "image"}}}
+    assert upgrade_checkpoint(old)["env_spec"]["options"] == {"observation": "image",
+                                                              "force_penalty": "excess"}
+    new = {"env_spec": {"task": "wiping", "options": {"force_penalty": "lineage"}}}
+    assert upgrade_checkpoint(new)["env_spec"]["options"] == {"force_penalty": "lineage"}
+    door = {"env_spec": {"task": "door", "options": {}}}
+    assert upgrade_checkpoint(door)["env_spec"]["options"] == {}
+    ckpt = ("data/campaign/superseded/phase1/wiping/vices/s0_force_excess/checkpoint.pt")
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / ckpt
+    assert Policy(path).env_spec["options"]["force_penalty"] == "excess"
 
 
 def test_resume_reproduces_the_uninterrupted_table(tmp_path):

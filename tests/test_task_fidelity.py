@@ -264,8 +264,8 @@ def test_wiping_force_penalty_follows_its_form(form):
         over = f > PAYLOAD
         if form == "lineage":
             expected = -wiping.FORCE_PER_NEWTON * np.where(over, f, 0.0).mean()
-            if over.any():  # the whole force counts: at least 0.04 per substep over 40 N
-                assert expected <= -0.001 * PAYLOAD * over.sum() / 25
+            if over.any():  # the whole force counts: more than 0.04 per substep over 40 N
+                assert task.last_reward_terms["force"] < -0.001 * PAYLOAD * over.sum() / 25
         else:
             expected = -wiping.FORCE_WEIGHT * np.where(over, f - PAYLOAD, 0.0).mean() / PAYLOAD
         assert task.last_reward_terms["force"] == pytest.approx(expected, abs=1e-12)

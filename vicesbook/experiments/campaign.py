@@ -167,6 +167,9 @@ def gate_conditions(spec: dict) -> list[tuple[str, str, float]]:
     at_least | below}, ...]``, or the short form ``column`` and ``level`` (at least)."""
     if "conditions" not in spec:
         return [(spec.get("column", "episode/success"), "at_least", float(spec["level"]))]
+    if not spec["conditions"]:
+        raise ValueError("plan order.gates: an empty conditions list would open the gate "
+                         "unconditionally; give at least one condition")
     out = []
     for c in spec["conditions"]:
         kinds = [k for k in ("at_least", "below") if k in c]
@@ -195,7 +198,15 @@ def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     window = int(spec.get("window", 10))
     failed = []
     for column, kind, value in gate_conditions(spec):
-        level = float(metrics[column].dropna().tail(window).mean())
+        if column not in metrics:
+            failed.append(f"no column {column}")
+            continue
+        tail = metrics[column].tail(window)  # the last `window` iterations, each with a value
+        if len(tail) < window or not np.isfinite(tail).all():
+            failed.append(f"{column} has {int(np.isfinite(tail).sum())} values in the last "
+                          f"{window} iterations")
+            continue
+        level = float(tail.mean())
         ok = level >= value if kind == "at_least" else level < value
         if not ok:
             failed.append(f"{column} {level:.3f} {'<' if kind == 'at_least' else '>='} {value:g}")
@@ -275,23 +286,29 @@ def _run_item(plan: Plan, item: Item) -> Item:
 def transfer_not_applicable(plan: Plan, item: Item) -> str:
     """Why an evaluation cannot run at all ("" if it can): a joint-space policy outputs one
     command per joint of the arm it was trained on, so it cannot drive an arm with another
-    number of joints (a 7-joint Panda policy on the 6-joint UR5e); end-effector policies can."""
+    number of joints (a 7-joint Panda policy on the 6-joint UR5e), and a policy trained with
+    ``joint_observations`` cannot read one; other end-effector policies can."""
     from vicesbook.control import JOINT_SPACES
     from vicesbook.robots import arm_spec
     trained = plan.data["defaults"].get("robot", "panda")
-    if item.action_space not in JOINT_SPACES:
+    joint_obs = bool(_run_item(plan, item).task_options.get("joint_observations"))
+    if item.action_space not in JOINT_SPACES and not joint_obs:
         return ""
     n_trained, n_eval = len(arm_spec(trained).joints), len(arm_spec(item.robot).joints)
     if n_trained == n_eval:
         return ""
-    return (f"not applicable: a {item.action_space} policy of the {n_trained}-joint {trained} "
-            f"has no command for the {n_eval}-joint {item.robot}")
+    if item.action_space in JOINT_SPACES:
+        return (f"not applicable: a {item.action_space} policy of the {n_trained}-joint "
+                f"{trained} has no command for the {n_eval}-joint {item.robot}")
+    return (f"not applicable: a policy that observes the {n_trained} joints of the {trained} "
+            f"cannot read the {n_eval}-joint {item.robot}")
 
 
 def item_state(plan: Plan, item: Item) -> tuple[str, str]:
     """``(state, note)`` of an item, read from its run directory: done, running (another
     process trains it now), partial (a checkpoint, not finished), pending, blocked (waits for
-    another item), skipped (phase 2: never learned) or failed."""
+    another item), skipped (phase 2: never learned; an evaluation that is not applicable, see
+    :func:`transfer_not_applicable`) or failed."""
     from vicesbook.experiments.train import run_is_locked
     run_dir = item.run_dir(plan)
     if item.kind == "eval":

@@ -143,6 +143,22 @@ def load_checkpoint(path: str | Path) -> dict:
         raise ValueError(f"{path} is not a readable vicesbook checkpoint ({e})") from None
     if not isinstance(ckpt, dict) or "env_spec" not in ckpt or "learner" not in ckpt:
         raise ValueError(f"{path} is not a vicesbook checkpoint (missing env_spec / learner)")
+    return upgrade_checkpoint(ckpt)
+
+
+# Task options whose default changed: what a checkpoint that does not name the option was
+# trained with (its resume, branch and evaluation then keep that meaning).
+LEGACY_TASK_DEFAULTS = {"wiping": {"force_penalty": "excess"}}  # the default before cc3d5e9
+
+
+def upgrade_checkpoint(ckpt: dict) -> dict:
+    """Fill in the options an older checkpoint left to defaults that have changed since
+    (``LEGACY_TASK_DEFAULTS``), so that it keeps the task it was trained on."""
+    spec = ckpt["env_spec"]
+    legacy = LEGACY_TASK_DEFAULTS.get(spec.get("task"), {})
+    missing = {k: v for k, v in legacy.items() if k not in spec.get("options", {})}
+    if missing:
+        ckpt["env_spec"] = {**spec, "options": {**spec.get("options", {}), **missing}}
     return ckpt
 
 

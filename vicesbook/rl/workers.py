@@ -16,7 +16,8 @@ inherits the driver's state without its threads and hangs in its own first rende
 both workers in ``futex`` waits for 500 s). So:
 
 * with workers, the parent builds no environment before they have started (with
-  ``learner_steps`` it builds its own group just after), and worker 0 reports the shapes (``obs_dim``, ``act_dim``, ``image_shape``, ``episode_steps``) read from
+  ``learner_steps`` it builds its own group just after; the default layout never asks for
+  that with environments that render), and worker 0 reports the shapes (``obs_dim``, ``act_dim``, ``image_shape``, ``episode_steps``) read from
   ``observation_spec()`` / ``action_spec()`` of its own environment, without a reset;
 * the start method is ``fork`` (fast, needs no ``__main__`` guard) unless the parent already
   holds rendering state (driver threads such as Mesa's ``llvmpipe-N``, e.g. a notebook that
@@ -189,14 +190,34 @@ def _raise_worker_error(err: dict, what: str):
                        f"{err['traceback']}")
 
 
-def default_layout(num_envs: int, cores: int | None = None) -> tuple[int, bool]:
+def spec_renders(spec: EnvSpec) -> bool:
+    """Whether the environments of ``spec`` render (an ``image`` observation, given or by the
+    task's default)."""
+    import inspect
+
+    from vicesbook.tasks import TASKS, task_class
+    if spec.task not in TASKS:
+        return False
+    param = inspect.signature(task_class(spec.task).__init__).parameters.get("observation")
+    if param is None:
+        return False
+    return spec.options.get("observation", param.default) == "image"
+
+
+def default_layout(num_envs: int, cores: int | None = None,
+                   renders: bool = False) -> tuple[int, bool]:
     """``(workers, learner_steps)`` when none is asked for: one process per core, the learner
     being one of them (``cores - 1`` workers, at most ``num_envs - 1``, and the learner steps
-    the last group), or everything in-process on one core. Measured on 2 cores (door / vices,
+    the last group), or everything in-process on one core. Environments that render
+    (``renders``) get one worker per core beside the learner instead (at most ``num_envs``), so
+    that the learner's process never holds a GL context: a later fork from it would hang, and
+    the ``forkserver`` fallback needs a ``__main__`` guard in scripts. Measured on 2 cores (door / vices,
     4 environments, ``tests/benchmarks/bench_training.py``, medians of 3): 1 worker + learner
     1,041 training samples/s (91 % of its env-only rate), 2 workers beside the learner 800
     (three busy processes on two cores), in-process 741."""
     cores = len(os.sched_getaffinity(0)) if cores is None else cores
+    if renders:
+        return min(num_envs, cores), False
     workers = min(num_envs, cores) - 1
     return (workers, True) if workers >= 1 else (0, False)
 
@@ -216,7 +237,7 @@ class VecEnv:
                  learner_steps: bool = False) -> None:
         self.spec, self.num_envs = spec, num_envs
         if workers is None:
-            workers, learner_steps = default_layout(num_envs)
+            workers, learner_steps = default_layout(num_envs, renders=spec_renders(spec))
         if learner_steps and not 1 <= workers < num_envs:
             raise ValueError(f"learner_steps needs 1 <= workers < num_envs ({num_envs}), got "
                              f"workers={workers}")
@@ -297,7 +318,12 @@ class VecEnv:
         else:
             for conn, group in zip(self._conns, self._groups):
                 conn.send((cmd, [per_env[i] for i in group]))
-            own = getattr(self._mine, cmd)([per_env[i] for i in self._own]) if self._own else []
+            try:
+                own = getattr(self._mine, cmd)([per_env[i] for i in self._own]) if self._own \
+                    else []
+            except Exception:  # the workers' answers would be left unread: stop them
+                self._terminate()
+                raise
             results = []
             for k in range(len(self._conns)):
                 results += self._recv(k, cmd)
@@ -321,8 +347,13 @@ class VecEnv:
         if self._local is not None:
             self._local.close()
             return
-        if self._own:
-            self._mine.close()
+        try:
+            if self._own:
+                self._mine.close()
+        finally:
+            self._close_workers()
+
+    def _close_workers(self) -> None:
         for conn in self._conns:
             try:
                 conn.send(("close", None))

@@ -29,12 +29,15 @@ Reward per control step (terms in ``task.last_reward_terms``):
   F the summed contact-force magnitude of :mod:`vicesbook.tasks.base`. This is the form of the
   paper's code lineage (its wiping environment subtracts ``excess_force_penalty_mul *
   total_force`` in every step whose force exceeds ``pressure_threshold_max``, 0.05 per N with 50
-  per wiped element): the *whole* force is penalised once the payload is exceeded, 0.001 per N
-  in our units of 1 per element, per step. Holding 41 N costs 0.041 a step, 60 N 0.06;
+  per wiped element): the *whole* force is penalised once the threshold is exceeded, 0.001 per
+  N in our units of 1 per element, per step. The threshold is a parameter there (robosuite's
+  Wipe: 60 N); here it is the paper's 40 N payload. Holding 41 N costs 0.041 a step, 60 N 0.06;
   anything up to the payload costs nothing. ``force_penalty="excess"`` is this project's earlier
   form, ``-FORCE_WEIGHT`` x ``mean_k max(0, F_k - 40 N) / 40 N`` (0.05: 41 N costs 0.00125 a
   step, 60 N 0.025): 33 times weaker just above the payload, so weak that the first vices proof
-  learned to press with a mean of 61.5 N in contact (issue 11; the door keeps this form);
+  learned to press with a mean of 62 N in contact (issue 11; the door keeps this form).
+  Checkpoints written before ``force_penalty`` existed were trained with ``excess`` and are
+  loaded as such (:data:`vicesbook.experiments.train.LEGACY_TASK_DEFAULTS`);
 * ``unsafe``: ``-UNSAFE_PENALTY`` at a joint limit or an arm-link (non-tool) contact with the
   table, and the episode terminates;
 * ``diverged``: ``-DIVERGENCE_PENALTY`` = ``-UNSAFE_PENALTY`` if the physics diverges (the episode
