@@ -273,6 +273,21 @@ def test_wiping_force_penalty_follows_its_form(form):
     assert penalised > 10 and task.meters.force_max > PAYLOAD
 
 
+def test_pressing_harder_costs_force_and_penalty_without_wiping_more():
+    """The scripted press on vices, kz 100: 0.5 cm below the surface stays under the 10 N wipe
+    threshold (nothing wiped); 2 and 4 cm wipe everything, the deeper press with more force
+    and a larger penalty in both forms."""
+    t = wiping.pressing_study(depths=(0.005, 0.02, 0.04), stiffness_z=(100.0,), seeds=(0,))
+    assert t["force_mean_contact"].is_monotonic_increasing
+    assert t["force_mean_contact"].iloc[0] < wiping.WIPE_FORCE_THRESHOLD
+    assert list(t["wiped"]) == [0.0, 1.0, 1.0] and list(t["wipe_reward"]) == [0.0, 40.0, 40.0]
+    for form in ("lineage", "excess"):
+        assert t[f"penalty_{form}"].iloc[0] == 0.0
+        assert t[f"penalty_{form}"].iloc[2] > t[f"penalty_{form}"].iloc[1] > 0.0
+    assert wiping.force_penalties([41.0] * 25) == pytest.approx(
+        {"lineage": 0.041, "excess": 0.05 / 40})
+
+
 def test_wiping_force_penalty_names_its_forms():
     with pytest.raises(ValueError, match="force_penalty 'bogus'.*lineage, excess"):
         make("wiping", "panda", "vices", observation="lowdim", force_penalty="bogus")
