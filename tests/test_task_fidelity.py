@@ -291,6 +291,23 @@ def test_pressing_harder_costs_force_and_penalty_without_wiping_more():
 def test_wiping_force_penalty_names_its_forms():
     with pytest.raises(ValueError, match="force_penalty 'bogus'.*lineage, excess"):
         make("wiping", "panda", "vices", observation="lowdim", force_penalty="bogus")
+    with pytest.raises(ValueError, match="force_weight must be a finite number >= 0"):
+        make("wiping", "panda", "vices", observation="lowdim", force_weight=-1.0)
+
+
+def test_wiping_force_weight_scales_the_penalty():
+    terms = []
+    for weight in (None, 4 * wiping.FORCE_PER_NEWTON):
+        env = make("wiping", "panda", "ee_high", seed=0, observation="lowdim",
+                   force_weight=weight)
+        env.reset()
+        terms.append([])
+        for _ in range(40):
+            env.step(wiping.scripted_policy(env))
+            terms[-1].append(env.task.last_reward_terms["force"])
+    base, scaled = np.array(terms[0]), np.array(terms[1])
+    assert (base < 0).any()
+    np.testing.assert_allclose(scaled, 4 * base, rtol=1e-12, atol=0)
 
 
 # --- via-points on the swept path ---------------------------------------------------------------

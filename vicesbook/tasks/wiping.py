@@ -200,10 +200,13 @@ class SurfaceWiping(ControlledTask):
                  image_pipeline: str = "sim", table_drop: float | None = None,
                  table_friction: float | None = None,
                  start_offset: tuple[float, float] | None = None,
-                 force_penalty: str = "lineage") -> None:
+                 force_penalty: str = "lineage", force_weight: float | None = None) -> None:
         if force_penalty not in FORCE_PENALTIES:
             raise ValueError(f"unknown force_penalty {force_penalty!r}; choose one of "
                              f"{', '.join(FORCE_PENALTIES)}")
+        if force_weight is not None and not (np.isfinite(force_weight) and force_weight >= 0):
+            raise ValueError(f"force_weight must be a finite number >= 0 (None: the form's "
+                             f"default), got {force_weight!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"unknown observation {observation!r}; choose one of "
                              f"{', '.join(OBSERVATIONS)}")
@@ -217,6 +220,10 @@ class SurfaceWiping(ControlledTask):
         # runs every trial on one table from one start.
         self.observation = observation
         self.force_penalty = force_penalty
+        # force_weight: the penalty's coefficient (None: FORCE_PER_NEWTON for lineage,
+        # FORCE_WEIGHT for excess), a sensitivity knob; the campaign uses the defaults
+        self.force_weight = (float(force_weight) if force_weight is not None else
+                             FORCE_PER_NEWTON if force_penalty == "lineage" else FORCE_WEIGHT)
         self.image_pipeline = image_pipeline
         self.fixed_table_drop = table_drop
         self.fixed_friction = table_friction
@@ -339,8 +346,8 @@ class SurfaceWiping(ControlledTask):
             "wipe": WIPE_REWARD * newly,
             "complete": COMPLETION_BONUS if (newly and n_wiped == N_ELEMENTS) else 0.0,
             "contact": CONTACT_REWARD * self._pad_contact_substeps / self.controller.n_substeps,
-            "force": (-FORCE_PER_NEWTON * self.step_force_over if self.force_penalty == "lineage"
-                      else -FORCE_WEIGHT * self.step_force_excess),
+            "force": -self.force_weight * (self.step_force_over if self.force_penalty == "lineage"
+                                           else self.step_force_excess),
             "unsafe": -UNSAFE_PENALTY if unsafe else 0.0,
         }
 
