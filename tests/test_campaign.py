@@ -59,7 +59,8 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
                                                               ("eval", "panda"),
                                                               ("eval", "sawyer")]
     wiping = next(t for t in first if t.task == "wiping")
-    assert wiping.task_options == {"observation": "image", "force_penalty": "lineage"}
+    assert wiping.task_options == {"observation": "image", "force_penalty": "lineage",
+                                   "force_weight": 0.004}
     assert wiping.profile == "paper"
     abl = next(t for t in first if t.phase == "ablation")
     assert abl.profile == "vicesbook" and abl.action_space == "vices"
