@@ -32,7 +32,10 @@ Reward per control step (terms in ``task.last_reward_terms``):
   per wiped element): the *whole* force is penalised once the threshold is exceeded, 0.001 per
   N in our units of 1 per element, per step. The threshold is a parameter there (robosuite's
   Wipe: 60 N); here it is the paper's 40 N payload. Holding 41 N costs 0.041 a step, 60 N 0.06;
-  anything up to the payload costs nothing. ``force_penalty="excess"`` is this project's earlier
+  anything up to the payload costs nothing. ``force_weight`` sets the coefficient of either
+  form: the reproduction campaign uses 0.004 per N (``data/campaign/plan.toml`` says why: at
+  0.001 the penalty is a few % of the return, and the vices proof pressed at ~53 N, like the
+  old form). ``force_penalty="excess"`` is this project's earlier
   form, ``-FORCE_WEIGHT`` x ``mean_k max(0, F_k - 40 N) / 40 N`` (0.05: 41 N costs 0.00125 a
   step, 60 N 0.025): 33 times weaker just above the payload, so weak that the first vices proof
   learned to press with a mean of 62 N in contact (issue 11; the door keeps this form).
