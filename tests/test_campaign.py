@@ -344,3 +344,22 @@ def test_joint_space_policies_skip_arms_with_another_number_of_joints(tmp_path):
         assert table.loc[item, "state"] == "blocked"  # waits for its run
     from vicesbook.experiments.campaign import execute_item
     assert execute_item(plan, "eval:phase1/path_following/joint_torque/s0:ur5e") == "skipped"
+
+
+def test_a_policy_that_observes_the_joints_skips_arms_with_another_number_of_joints(tmp_path):
+    plan = _plan(tmp_path, """
+[phase1]
+tasks = ["door"]
+action_spaces = ["vices"]
+steps = 200
+profile = "paper"
+task_options = { door = { joint_observations = true } }
+[transfer]
+robots = ["panda", "ur5e", "iiwa"]
+episodes = 2
+phases = ["phase1"]
+""", seeds="[0]")
+    table = status_table(plan).set_index("item")
+    ur5e = table.loc["eval:phase1/door/vices/s0:ur5e"]
+    assert ur5e["state"] == "skipped" and "observes the 7 joints" in ur5e["note"]
+    assert table.loc["eval:phase1/door/vices/s0:iiwa", "state"] == "blocked"  # 7 joints: runs
