@@ -84,10 +84,10 @@ def substeps(mp, dp, k0, k1, qpos, qvel, bias_all, site_xpos, site_xmat, ctrl, c
             tw[i] = acc
         J = np.ascontiguousarray(jac[:, ds:ds + n])
         M = np.ascontiguousarray(mass[ds:ds + n, ds:ds + n])
-        compiled.ee_impedance_torque(J, lam, M, bias_all[ds:ds + n].copy(), qpos[qs:qs + n].copy(),
-                                     qvel[ds:ds + n].copy(), tw, site_xpos[site].copy(), quat.copy(),
-                                     pos_s[k], quat_s[k], kp_s[k], kd_s[k], q0, pkp, pkd, pon, form,
-                                     nojd, False, limit, out)
+        compiled.ee_impedance_torque(
+            J, lam, M, bias_all[ds:ds + n].copy(), qpos[qs:qs + n].copy(), qvel[ds:ds + n].copy(),
+            tw, site_xpos[site].copy(), quat.copy(), pos_s[k], quat_s[k], kp_s[k], kd_s[k], q0,
+            pkp, pkd, pon, form, nojd, False, limit, out)
         for i in range(n):
             ctrl[c0 + i] = out[i]
         step2(mp, dp)
@@ -149,7 +149,8 @@ def main() -> None:
     med = table.groupby("loop").median(numeric_only=True)["control_steps_per_s"]
     print(f"\nmedians: python {med['python']:.0f}, fused {med['fused']:.0f} "
           f"({med['fused'] / med['python']:.2f}x), raw {med['raw']:.0f} control steps/s; python "
-          f"costs {med['raw'] / med['python']:.1f}x raw, fused {med['raw'] / med['fused']:.1f}x raw; "
+          f"costs {med['raw'] / med['python']:.1f}x raw, fused "
+          f"{med['raw'] / med['fused']:.1f}x raw; "
           f"max qpos difference {table['max_qpos_diff_vs_python'].max():.1e}")
     write_stamped_csv(table, args.out, robot=args.robot, action_space="vices",
                       steps=args.steps)
