@@ -17,7 +17,8 @@ both workers in ``futex`` waits for 500 s). So:
 
 * with workers, the parent builds no environment before they have started (with
   ``learner_steps`` it builds its own group just after; the default layout never asks for
-  that with environments that render), and worker 0 reports the shapes (``obs_dim``, ``act_dim``, ``image_shape``, ``episode_steps``) read from
+  that with environments that render), and worker 0 reports the shapes (``obs_dim``,
+  ``act_dim``, ``image_shape``, ``episode_steps``) read from
   ``observation_spec()`` / ``action_spec()`` of its own environment, without a reset;
 * the start method is ``fork`` (fast, needs no ``__main__`` guard) unless the parent already
   holds rendering state (driver threads such as Mesa's ``llvmpipe-N``, e.g. a notebook that
@@ -211,8 +212,8 @@ def default_layout(num_envs: int, cores: int | None = None,
     the last group), or everything in-process on one core. Environments that render
     (``renders``) get one worker per core beside the learner instead (at most ``num_envs``), so
     that the learner's process never holds a GL context: a later fork from it would hang, and
-    the ``forkserver`` fallback needs a ``__main__`` guard in scripts. Measured on 2 cores (door / vices,
-    4 environments, ``tests/benchmarks/bench_training.py``, medians of 3): 1 worker + learner
+    the ``forkserver`` fallback needs a ``__main__`` guard in scripts. Measured on 2 cores
+    (door / vices, 4 environments, ``tests/benchmarks/bench_training.py``, medians of 3): 1 worker + learner
     1,041 training samples/s (91 % of its env-only rate), 2 workers beside the learner 800
     (three busy processes on two cores), in-process 741."""
     cores = len(os.sched_getaffinity(0)) if cores is None else cores
