@@ -214,7 +214,8 @@ def default_layout(num_envs: int, cores: int | None = None,
     that the learner's process never holds a GL context: a later fork from it would hang, and
     the ``forkserver`` fallback needs a ``__main__`` guard in scripts. Measured on 2 cores
     (door / vices, 4 environments, ``tests/benchmarks/bench_training.py``, medians of 3):
-    1 worker + learner 1,041 training samples/s (91 % of its env-only rate), 2 workers beside the learner 800
+    1 worker + learner 1,041 training samples/s (91 % of its env-only rate), 2 workers beside
+    the learner 800
     (three busy processes on two cores), in-process 741."""
     cores = len(os.sched_getaffinity(0)) if cores is None else cores
     if renders:
