@@ -27,6 +27,7 @@ run: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) tests/benchmarks/bench_action_spaces.py
+	$(PY) tests/benchmarks/bench_task_loop.py
 
 # robosuite 1.5.2 as a yardstick, in its own venv (it needs mujoco 3.3.7); benchmarks only.
 .venv-robosuite/bin/python:

@@ -68,8 +68,31 @@ class ArmController:
         else:
             self.space = make_action_space(action_space, self.home_state(), n_substeps,
                                            profile=self.profile, backend=backend, **options)
-        self.last_state: RobotState | None = None
+        self._last_state: RobotState | None = None
+        self._last_period = None  # a CompiledPeriod whose last substep is the latest
         self.last_torque = np.zeros(len(arm.actuators))
+
+    @property
+    def last_state(self) -> RobotState | None:
+        """The snapshot the last torque (``last_torque``) was computed from."""
+        if self._last_state is None and self._last_period is not None:
+            self._last_state = self._last_period.last_state()
+        return self._last_state
+
+    @last_state.setter
+    def last_state(self, state: RobotState | None) -> None:
+        self._last_state, self._last_period = state, None
+
+    def compiled_period(self, meters=(), record_geoms=(), contact_torque_lever: float = 0.05):
+        """A :class:`~vicesbook.control.fused.CompiledPeriod` of this controller: a control
+        period (``plan`` + n substeps + meters) as one compiled call; None where the action
+        space's backend is ``numpy``, numba is missing or a subclass redefines the substep
+        (then use :meth:`substeps`)."""
+        from vicesbook.control import fused
+        if (self.space.backend != "compiled" or not fused.AVAILABLE
+                or type(self).substep is not ArmController.substep):  # e.g. the real proxy's
+            return None
+        return fused.CompiledPeriod(self, meters, record_geoms, contact_torque_lever)
 
     def home_state(self) -> RobotState:
         """The state at the arm's nominal configuration, at rest (restores the current state)."""

@@ -3,6 +3,10 @@
 Timing (paper, section V): the policy acts every 50 ms (20 Hz); the physics steps every 2 ms; the
 action space's controller runs at every physics step between ``mj_step1`` and ``mj_step2`` (fresh
 kinematics), which :class:`ControlledEnvironment` arranges by overriding composer's substep.
+By default the whole control step (25 substeps, the law, the meters below) runs as one compiled
+call, :meth:`ControlledTask.control_period` (:mod:`vicesbook.control.fused`);
+:meth:`ControlledTask.control_substep`, one Python call per substep, is the reference it equals
+to 1e-9 (``env.uses_compiled_period = False`` or ``backend="numpy"`` selects it).
 
 Meters every task reports (``task.meters``, reset each episode):
 
@@ -50,6 +54,8 @@ from dataclasses import asdict, dataclass, field
 import mujoco
 import numpy as np
 from dm_control import composer
+from dm_control.composer import observation
+from dm_control.composer.environment import ObservationPadding
 from dm_control.composer.observation import observable
 from dm_control.rl import control
 from dm_env import specs
@@ -67,6 +73,7 @@ START_NOISE = 0.02  # rad: joint noise of the start pose (robosuite's default in
 # m: a contact torque tau counts as the force tau / 0.05 m: the force at the tool centre point
 # (5-6 cm from the flange on both tools) that loads the flange with the same moment
 CONTACT_TORQUE_LEVER = 0.05
+_UNBUILT = object()  # a task's compiled period before its first use
 FORCE_LOG_CAPACITY = 8192  # substeps of contact force preallocated per episode (grows if needed)
 
 
@@ -102,6 +109,19 @@ class Meters:
             self.contact_samples += 1
             if force > self.force_max:
                 self.force_max = force
+
+    def record_forces(self, forces: np.ndarray) -> None:
+        """``record_force`` for several substeps at once (the compiled period's)."""
+        n, k = self.force_samples, forces.size
+        while n + k > self._forces.size:
+            self._forces = np.concatenate((self._forces, np.empty(self._forces.size)))
+        self._forces[n:n + k] = forces
+        self.force_samples = n + k
+        self.force_sum += float(forces.sum())
+        contact = forces[forces > 0.0]
+        if contact.size:
+            self.contact_samples += contact.size
+            self.force_max = max(self.force_max, float(contact.max()))
 
     @property
     def forces(self) -> np.ndarray:
@@ -213,6 +233,16 @@ class ContactForceMeter:
         self._m, self._d = physics.model.ptr, physics.data.ptr
         self._f6 = np.zeros(6)
 
+    @property
+    def in_a(self) -> np.ndarray:
+        """(ngeom,) bool: the geoms of side a."""
+        return self._in_a
+
+    @property
+    def in_b(self) -> np.ndarray:
+        """(ngeom,) bool: the geoms of side b."""
+        return self._in_b
+
     def net_force(self) -> np.ndarray:
         d = self._d
         total = np.zeros(3)
@@ -321,6 +351,7 @@ class ControlledTask(composer.Task):
         self.terminate_on_joint_limit = terminate_on_joint_limit
         self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
         self.controller: ArmController | None = None
+        self._compiled_period = None
         self.meters = self._meters_class()
         self.last_reward_terms: dict[str, float] = {}
         self._terms: dict[str, float] = {}
@@ -352,6 +383,20 @@ class ControlledTask(composer.Task):
 
     def _extra_observables(self) -> dict:
         return {}
+
+    def _period_meters(self) -> list:
+        """Extra :class:`ContactForceMeter` s the compiled period measures at every substep (their
+        forces are ``record.force[1:]``), for tasks with per-substep logic (see ``_after_period``)."""
+        return []
+
+    def _period_geoms(self) -> list[int]:
+        """Geom ids whose pose the compiled period records at every substep."""
+        return []
+
+    def _after_period(self, physics, record, substeps: int) -> None:
+        """The task's per-substep logic of ``control_substep`` over a compiled period's record
+        (substeps ``0..substeps-1``). A task that overrides ``control_substep`` must override
+        this too, or it runs on the reference loop."""
 
     def environment_geoms(self) -> list:
         """Geoms of the environment (not the robot) that contacts and forces are measured on."""
@@ -390,6 +435,7 @@ class ControlledTask(composer.Task):
         robot_geoms = list(self._arm.mjcf_model.find_all("geom"))
         self._force_meter = ContactForceMeter(physics, robot_geoms, env_geoms)
         self._collision_meter = ContactForceMeter(physics, self._arm.collision_geoms, env_geoms)
+        self._compiled_period = _UNBUILT  # built on first use, after the subclasses' after_compile
         joints = physics.bind(self._arm.joints)
         self._joint_range = np.array(joints.range)
         self.substep_ee_pos = np.zeros((N_SUBSTEPS, 3))  # tool position at each substep's start
@@ -456,6 +502,51 @@ class ControlledTask(composer.Task):
                     and not m.safety_stops):  # panda_real: stop, end the episode at this step
                 m.safety_stops = 1
                 ctrl.stop()
+
+    @property
+    def compiled_period(self):
+        """The :class:`~vicesbook.control.fused.CompiledPeriod` this task's control steps use, or
+        None (the reference loop: ``backend="numpy"`` in ``action_space_options``, the real
+        proxy, or a subclass whose ``control_substep`` has no matching ``_after_period``)."""
+        if self._compiled_period is _UNBUILT:
+            # meter 0 is the robot-environment force meter, then the task's own (_period_meters)
+            meters = [self._force_meter] + self._period_meters()
+            self._compiled_period = self.controller.compiled_period(
+                [(mt.in_a, mt.in_b) for mt in meters], self._period_geoms(), CONTACT_TORQUE_LEVER)
+        if self._compiled_period is None:
+            return None
+        mro = type(self).__mro__
+        sub = next(c for c in mro if "control_substep" in vars(c))
+        after = next(c for c in mro if "_after_period" in vars(c))
+        return self._compiled_period if issubclass(after, sub) else None
+
+    def control_period(self, physics) -> None:
+        """The whole control step as one compiled period: the same physics, torques and meters as
+        ``control_substep`` for k = 0..n-1 (tests: ``tests/test_fused.py``)."""
+        ctrl = self.controller
+        record = self._compiled_period.run(self._plan)
+        n = ctrl.n_substeps
+        diverged = (ctrl.divergence_warnings() > self._warnings_before
+                    or not ctrl.state_is_finite())
+        upto = n - 1 if diverged else n  # the reference stops before the last substep's meters
+        m = self.meters
+        self.step_start_energy = m.energy
+        for k in range(upto):  # in order, as the reference adds them
+            m.energy += record.energy[k, 0]
+            m.energy_above_gravity += record.energy[k, 1]
+        self.substep_ee_pos[:upto] = record.ee_pos[:upto]
+        forces = record.force[0, :upto]
+        m.record_forces(forces)
+        contact = forces > 0.0
+        self.step_contact_substeps = int(contact.sum())
+        self.step_force_max = float(forces.max()) if contact.any() else 0.0
+        over = forces[forces > PAYLOAD]
+        self.step_force_excess = float(((over - PAYLOAD) / (PAYLOAD * n)).sum())
+        self.step_force_over = float((over / n).sum())
+        self._after_period(physics, record, upto)
+        if diverged:
+            m.diverged = True
+            raise control.PhysicsError("physics diverged (MuJoCo flagged a bad qpos/qvel/qacc)")
 
     def after_step(self, physics, random_state) -> None:
         physics.forward()  # observations and rewards see the final state of this control step
@@ -537,9 +628,48 @@ class ControlledEnvironment(composer.Environment):
         kwargs.setdefault("recompile_mjcf_every_episode", False)
         super().__init__(task, time_limit=task.time_limit, random_state=random_state, **kwargs)
         self._substep_index = 0
+        self._substep_hooks = self._has_substep_hooks()
+        self._compiled_wanted = True
+        self._compiled_now = False
+
+    def _has_substep_hooks(self) -> bool:
+        """Whether an entity or the task acts between physics substeps (then the reference loop
+        runs, which calls those hooks; the compiled period cannot)."""
+        task = self._task
+        if any(getattr(type(task), h) is not getattr(composer.Task, h)
+               for h in ("before_substep", "after_substep")):
+            return True
+        return any(getattr(type(e), h) is not getattr(composer.Entity, h)
+                   for e in task.root_entity.iter_entities()
+                   for h in ("before_substep", "after_substep"))
+
+    def add_extra_hook(self, hook_name, hook_callable):
+        if hook_name in ("before_substep", "after_substep"):
+            self._substep_hooks = True
+        super().add_extra_hook(hook_name, hook_callable)
+
+    @property
+    def uses_compiled_period(self) -> bool:
+        """True when each control step runs as one compiled period (see
+        :meth:`ControlledTask.control_period`), False on the reference loop (``control_substep``
+        per physics step). Set it to False to step through the reference loop with the same
+        laws; setting True has an effect only where the compiled period applies (the action
+        space's backend is ``compiled``, no substep hooks, not the real proxy)."""
+        return (self._compiled_wanted and not self._substep_hooks
+                and self._task.compiled_period is not None)
+
+    @uses_compiled_period.setter
+    def uses_compiled_period(self, value: bool) -> None:
+        self._compiled_wanted = bool(value)
+
+    def _make_observation_updater(self):
+        return _Updater(self._task.observables, self._task.physics_steps_per_control_step,
+                        self._strip_singleton_obs_buffer_dim,
+                        self._delayed_observation_padding == ObservationPadding.INITIAL_VALUE)
 
     def step(self, action):
         self._substep_index = 0
+        self._compiled_now = self.uses_compiled_period
         task = self._task
         diverged_before = task.meters.diverged
         timestep = super().step(action)
@@ -552,6 +682,34 @@ class ControlledEnvironment(composer.Environment):
         return timestep
 
     def _substep(self, action) -> None:
-        self._task.control_substep(self._physics, self._substep_index)
-        self._substep_index += 1
+        k = self._substep_index
+        self._substep_index = k + 1
+        if self._compiled_now:
+            if k == 0:
+                self._task.control_period(self._physics)
+            return
+        self._task.control_substep(self._physics, k)
         self._hooks.after_substep(self._physics_proxy, self._random_state)
+
+
+class _Updater(observation.Updater):
+    """composer's observation updater, minus its scan of every observable at every substep: it
+    evaluates the same observables at the same substeps, and between two due updates only counts
+    (24 of a control step's 25 calls evaluate nothing with one-sample buffers)."""
+
+    _next_due = None
+
+    def prepare_for_next_control_step(self):
+        super().prepare_for_next_control_step()
+        self._schedule_next()
+
+    def _schedule_next(self) -> None:
+        due = [e.update_schedule[0][0] for e in self._enabled_list if e.update_schedule]
+        self._next_due = min(due) if due else None
+
+    def update(self):
+        if self._next_due is None or self._step_counter + 1 >= self._next_due:
+            super().update()
+            self._schedule_next()
+        else:
+            self._step_counter += 1

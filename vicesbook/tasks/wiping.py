@@ -313,12 +313,12 @@ class SurfaceWiping(ControlledTask):
     def pad_in_contact(self) -> bool:
         return self._pad_contact.any_contact()
 
-    def _wipe_check(self, physics, window_normal_force: float) -> None:
-        """Wipe the elements under the pad if it pressed hard enough over the window."""
+    def _wipe_check(self, window_normal_force: float, pad_pos: np.ndarray,
+                    pad_rot: np.ndarray) -> None:
+        """Wipe the elements under the pad (its pose ``pad_pos``, ``pad_rot``) if it pressed hard
+        enough over the window."""
         if window_normal_force < WIPE_FORCE_THRESHOLD:
             return
-        pad_pos = physics.data.geom_xpos[self._pad_id]
-        pad_rot = physics.data.geom_xmat[self._pad_id].reshape(3, 3)
         rel = np.column_stack((self.stain_xy - pad_pos[:2], np.zeros(N_ELEMENTS))) @ pad_rot
         under = (np.abs(rel[:, 0]) <= PAD_HALF) & (np.abs(rel[:, 1]) <= PAD_HALF)
         newly = under & ~self.wiped
@@ -328,17 +328,36 @@ class SurfaceWiping(ControlledTask):
             rgba[newly, 3] = 0.0
             self._elements.rgba = rgba
 
-    def control_substep(self, physics, k: int) -> None:
-        super().control_substep(physics, k)
+    def _pad_substep(self, k: int, total: float, normal: float, pad_pos, pad_rot) -> None:
+        """The per-substep wiping logic: pad contact, force window, wipe check."""
         if k == 0:
             self._pad_contact_substeps = 0
-        total, normal = self._pad_contact.measure()
         self.pad_normal_force = normal
         self._pad_contact_substeps += total > 0.0
         self._window_normal += normal
         if (k + 1) % WIPE_CHECK_EVERY == 0:
-            self._wipe_check(physics, self._window_normal / WIPE_CHECK_EVERY)
+            self._wipe_check(self._window_normal / WIPE_CHECK_EVERY, pad_pos, pad_rot)
             self._window_normal = 0.0
+
+    def control_substep(self, physics, k: int) -> None:
+        super().control_substep(physics, k)
+        total, normal = self._pad_contact.measure()
+        data = physics.data
+        self._pad_substep(k, total, normal, data.geom_xpos[self._pad_id],
+                          data.geom_xmat[self._pad_id].reshape(3, 3))
+
+    # the compiled period measures the pad's contact (meter 1) and records the pad's pose
+    def _period_meters(self) -> list:
+        return [self._pad_contact]
+
+    def _period_geoms(self) -> list[int]:
+        return [self._pad_id]
+
+    def _after_period(self, physics, record, substeps: int) -> None:
+        total, normal = record.force[1], record.normal[1]
+        for k in range(substeps):
+            self._pad_substep(k, float(total[k]), float(normal[k]), record.geom_pos[k, 0],
+                              record.geom_mat[k, 0].reshape(3, 3))
 
     def _update(self, physics) -> None:
         n_wiped = int(self.wiped.sum())

@@ -1,0 +1,201 @@
+"""The compiled control period (vicesbook.control.fused) against the reference loop.
+
+The reference is the Python loop of ``ArmController.substep`` with the numpy laws
+(``backend="numpy"``). Contacts amplify round-off (a 1e-15 difference in a torque can change an
+impact, and then the trajectories part by 1e-5 within a few steps, between the two reference
+backends too), so the task tests copy the reference's state into the compiled task before every
+control step and compare what one step computes from the same state. Even so, in some
+contact-rich steps the contact solution amplifies round-off to 1e-6..1e-4 within the 25 substeps
+(the reference loop with the numpy law and with the compiled law part as much, in other steps):
+such steps are counted and skipped, and must be as rare as between the two reference paths.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import mujoco
+import numpy as np
+import pytest
+
+from vicesbook.control import ACTION_SPACES, free_space_controller, fused
+from vicesbook.tasks import make
+from vicesbook.tasks.wiping import scripted_policy
+
+pytestmark = pytest.mark.skipif(not fused.AVAILABLE, reason="needs numba")
+TOL = 1e-9
+
+
+@pytest.mark.parametrize("profile", ["paper", "vicesbook"])
+@pytest.mark.parametrize("robot", ["panda", "sawyer"])
+@pytest.mark.parametrize("space", list(ACTION_SPACES))
+def test_the_compiled_period_applies_the_reference_torques(space, robot, profile):
+    ref = free_space_controller(robot, space, profile=profile, backend="numpy")
+    fast = free_space_controller(robot, space, profile=profile, backend="compiled")
+    period = fast.compiled_period()
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(8):
+        a = rng.uniform(-1, 1, ref.space.dim)
+        torques = []
+        for k in range(ref.n_substeps):
+            ref.substep(k, lambda s, a=a: ref.space.plan(ref.space.validate(a), s))
+            torques.append(ref.last_torque.copy())
+        record = period.run(lambda s, a=a: fast.space.plan(fast.space.validate(a), s))
+        worst = max(worst, float(np.abs(record.torque - np.array(torques)).max()))
+        assert np.abs(fast._data.qpos - ref._data.qpos).max() < TOL
+    assert worst < TOL  # N m
+    # the last substep's state, rebuilt from the kernel's buffers
+    s_ref, s_fast = ref.last_state, fast.last_state
+    for name in ("q", "qdot", "mass_matrix", "bias", "ee_pos_world", "ee_quat_world",
+                 "jac_world", "ee_twist_world", "lambda_inv"):
+        np.testing.assert_allclose(getattr(s_fast, name), getattr(s_ref, name), atol=1e-9,
+                                   err_msg=name)
+    assert (s_fast.jdot_qdot is None) == (s_ref.jdot_qdot is None)
+
+
+def test_the_raw_memory_layout_agrees_with_the_bindings_in_contact():
+    env = make("wiping", "panda", "vices", seed=0, observation="lowdim")
+    env.reset()
+    data = env.physics.data.ptr
+    press = np.zeros(env.action_spec().shape)
+    press[2] = -0.6
+    seen = 0
+    for _ in range(15):
+        env.step(press)
+        layout = fused.DataLayout(data)  # checks ncon, the contact array and mjContact
+        seen = max(seen, data.ncon)
+        assert layout.read(data, layout.ncon, __import__("ctypes").c_int) == data.ncon
+    assert seen >= 2  # the pad pressed on the table
+
+
+def _sync(dst, src) -> None:
+    """Copy the physics and the per-step state of ``src`` into ``dst``."""
+    mujoco.mj_copyData(dst.physics.data.ptr, dst.physics.model.ptr, src.physics.data.ptr)
+    for name in ("_prev", "_tau", "_qdot", "_q", "_kp", "_kd", "_pos", "_quat"):
+        if hasattr(src.task.controller.space, name):
+            setattr(dst.task.controller.space, name,
+                    copy.deepcopy(getattr(src.task.controller.space, name)))
+    for name in ("meters", "wiped", "_wiped_before", "_window_normal", "_pad_contact_substeps",
+                 "_theta_prev", "n_hit", "_energy_before"):
+        if hasattr(src.task, name):
+            setattr(dst.task, name, copy.deepcopy(getattr(src.task, name)))
+
+
+def _parted(env, ref) -> bool:
+    """Whether a step's state or contact forces differ from the reference's by more than TOL."""
+    forces, forces_ref = env.task.meters.forces[-25:], ref.task.meters.forces[-25:]
+    return bool(np.abs(env.physics.data.qpos - ref.physics.data.qpos).max() > TOL or
+                np.abs(forces - forces_ref).max() > TOL * (1.0 + np.abs(forces_ref).max()))
+
+
+def _pressing_actions(env, steps, rng):
+    a = 0.5 * rng.uniform(-1, 1, (steps, env.action_spec().shape[0]))
+    a[:, 2] = -0.5  # down: the door's handle region, the wiping table
+    return a
+
+
+@pytest.mark.parametrize("task,options", [("door", {}), ("wiping", {"observation": "lowdim"}),
+                                          ("path_following", {})])
+@pytest.mark.parametrize("space", ["vices", "joint_impedance", "ee_high"])
+def test_a_compiled_control_step_scores_as_the_reference(task, options, space):
+    ref = make(task, "panda", space, seed=0, action_space_options={"backend": "numpy"},
+               **options)
+    fast = make(task, "panda", space, seed=0, **options)
+    # the reference loop with the compiled law: how far two reference paths part on their own
+    pair = make(task, "panda", space, seed=0, **options)
+    pair.uses_compiled_period = False
+    assert fast.uses_compiled_period and not ref.uses_compiled_period
+    for env in (ref, fast, pair):
+        env.reset()
+    rng = np.random.default_rng(5)
+    in_contact = wiped = compared = skipped = pair_parted = 0
+    scripted = task == "wiping" and space == "vices"
+    for a in _pressing_actions(ref, 40, rng):
+        _sync(fast, ref)
+        _sync(pair, ref)
+        if scripted:  # to the stain, pressing 2 cm into the table: it wipes
+            a = scripted_policy(ref, press_depth=0.02, stiffness_z=300.0)
+        t_ref, t_fast = ref.step(a), fast.step(a)
+        pair.step(a)
+        r, f = ref.task, fast.task
+        in_contact += r.step_contact_substeps > 0
+        pair_parted += _parted(pair, ref)
+        if _parted(fast, ref):
+            skipped += 1  # the contact solution parted from the reference within this step
+            if t_ref.last() or t_fast.last():
+                break
+            continue
+        compared += 1
+        assert np.abs(fast.physics.data.qpos - ref.physics.data.qpos).max() < TOL
+        assert t_fast.reward == pytest.approx(t_ref.reward, rel=TOL, abs=TOL)
+        assert t_fast.step_type == t_ref.step_type
+        assert f.last_reward_terms.keys() == r.last_reward_terms.keys()
+        for key, value in r.last_reward_terms.items():
+            assert f.last_reward_terms[key] == pytest.approx(value, rel=TOL, abs=TOL), key
+        for name in ("step_force_max", "step_force_excess", "step_force_over",
+                     "step_contact_substeps"):
+            assert getattr(f, name) == pytest.approx(getattr(r, name), rel=TOL, abs=TOL), name
+        np.testing.assert_allclose(f.substep_ee_pos, r.substep_ee_pos, atol=TOL)
+        np.testing.assert_allclose(f.meters.forces[-25:], r.meters.forces[-25:], rtol=TOL,
+                                   atol=TOL)
+        for name in ("energy", "energy_above_gravity", "force_sum", "force_max",
+                     "contact_samples", "force_samples", "joint_limit_hits", "collisions",
+                     "success", "steps"):
+            assert getattr(f.meters, name) == pytest.approx(getattr(r.meters, name), rel=TOL,
+                                                            abs=TOL), name
+        for key, obs in t_ref.observation.items():
+            np.testing.assert_allclose(t_fast.observation[key], obs, atol=TOL, err_msg=key)
+        if task == "wiping":
+            assert np.array_equal(f.wiped, r.wiped)
+            wiped = max(wiped, int(r.wiped.sum()))
+        if t_ref.last():
+            break
+    # as rare as between the two reference paths, and rare
+    assert skipped <= max(2, 2 * pair_parted) and skipped <= compared // 5, (skipped,
+                                                                             pair_parted, compared)
+    if task == "door" or (task == "wiping" and space != "joint_impedance"):
+        assert in_contact >= (3 if space == "vices" else 1)  # the comparison saw contact forces
+    if task == "wiping" and space == "vices":
+        assert wiped > 0  # and wiping
+
+
+def test_a_whole_contact_free_episode_is_the_reference_episode():
+    """Path following never touches anything: the whole episode agrees, meters included."""
+    ref = make("path_following", "sawyer", "vices", seed=2,
+               action_space_options={"backend": "numpy"})
+    fast = make("path_following", "sawyer", "vices", seed=2)
+    ref.reset()
+    fast.reset()
+    rng = np.random.default_rng(0)
+    for a in 0.4 * rng.uniform(-1, 1, (60, ref.action_spec().shape[0])):
+        t_ref, t_fast = ref.step(a), fast.step(a)
+        assert t_fast.reward == pytest.approx(t_ref.reward, rel=1e-9, abs=1e-12)
+        for key, obs in t_ref.observation.items():
+            np.testing.assert_allclose(t_fast.observation[key], obs, atol=1e-9, err_msg=key)
+    for key, value in ref.task.episode_summary().items():
+        assert fast.task.episode_summary()[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+def test_a_substep_hook_runs_on_the_reference_loop():
+    env = make("door", "panda", "vices", seed=0)
+    assert env.uses_compiled_period
+    calls = []
+    env.add_extra_hook("after_substep", lambda physics, random_state: calls.append(1))
+    assert not env.uses_compiled_period
+    env.reset()
+    env.step(np.zeros(env.action_spec().shape))
+    assert len(calls) == 25
+    env.uses_compiled_period = True  # still not: the hook needs every substep
+    assert not env.uses_compiled_period
+
+
+def test_the_reference_loop_can_be_chosen_per_environment():
+    env = make("door", "panda", "ee_medium", seed=0)
+    env.uses_compiled_period = False
+    assert not env.uses_compiled_period
+    env.reset()
+    env.step(np.zeros(env.action_spec().shape))
+    env.uses_compiled_period = True
+    assert env.uses_compiled_period
+    assert make("door", "panda_real", "vices", seed=0).uses_compiled_period is False

@@ -1,0 +1,411 @@
+"""The compiled control period: 25 physics substeps, their control law and their meters in one
+numba call.
+
+:meth:`vicesbook.control.loop.ArmController.substep` is the readable reference loop: per 2 ms
+substep, ``mj_step1``, a :class:`~vicesbook.control.state.RobotState`, the action space's law,
+``mj_step2`` and the task's meters, each a Python call. Its Python work costs about three times
+the physics. :class:`CompiledPeriod` runs the same period with one Python call:
+
+1. ``mj_step1`` and the reference state read of substep 0, from Python, so that the action
+   space's ``plan`` (numpy: decoding, slerp schedules) sees the same :class:`RobotState`;
+2. one numba kernel for substeps 0..n-1, which calls ``libmujoco`` directly through ctypes
+   (``mj_step1``, ``mj_jacSite``, ``mj_solveM``, ``mj_fullM``, ``mju_mat2Quat``, ``mj_jacDot``,
+   ``mj_step2``, ``mj_contactForce``) on the model's and data's addresses, computes the law of
+   every action space (the joint laws of :mod:`vicesbook.control.joint`, the end-effector law
+   of :func:`vicesbook.control.compiled.ee_impedance_torque`) and records, per substep, what
+   the task's meters need: the torque, ``sum |tau|`` and ``sum |tau - h|``, the tool position,
+   contact forces between geom sets (sum of magnitudes, as
+   :meth:`vicesbook.tasks.base.ContactForceMeter.measure`, and the normal components) and the
+   pose of chosen geoms.
+
+The kernel reads the contacts (``mjData.ncon`` and the ``mjData.contact`` array) from raw memory.
+Their offsets come from ``mujoco.introspect``, MuJoCo's own description of its structs for the
+installed version, laid out with ctypes, and are checked against the bindings (``mjData.energy``
+and the ``mjContact`` field views) when a period is built; every period also checks its contact
+count against ``MjData.ncon``.
+
+Tests (``tests/test_fused.py``) compare this path with the reference loop on every action space,
+both profiles and both robots, and the tasks' meters on contact-rich episodes, to 1e-9.
+``backend="numpy"`` (an action-space option) keeps the reference loop with the numpy laws.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import math
+import os
+
+import mujoco
+import numpy as np
+
+from vicesbook.control import compiled
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is pinned in environment.txt
+    numba = None
+
+LAW_CODES = {"joint_torque": 0, "joint_velocity": 1, "joint_position": 2, "joint_impedance": 2,
+             "ee_low": 3, "ee_medium": 3, "ee_high": 3, "vices": 3}
+
+
+# --- raw memory layout of mjData and mjContact, from MuJoCo's introspection --------------------
+def _ctype(decl, structs_by_name):
+    from mujoco.introspect import ast_nodes
+    if isinstance(decl, ast_nodes.PointerType):
+        return ctypes.c_void_p
+    if isinstance(decl, ast_nodes.ArrayType):
+        inner = _ctype(decl.inner_type, structs_by_name)
+        for extent in reversed(decl.extents):
+            inner = inner * int(extent)
+        return inner
+    scalar = {"int": ctypes.c_int, "mjtNum": ctypes.c_double, "mjtBool": ctypes.c_ubyte,
+              "mjtByte": ctypes.c_ubyte, "size_t": ctypes.c_size_t, "uintptr_t": ctypes.c_size_t,
+              "mjtSize": ctypes.c_int64, "float": ctypes.c_float,
+              "uint64_t": ctypes.c_uint64, "int64_t": ctypes.c_int64}
+    if decl.name in scalar:
+        return scalar[decl.name]
+    raise TypeError(f"no ctypes equivalent for {decl.name!r}")
+
+
+def _layout(struct: str, first: str | None = None):
+    """A ctypes Structure of MuJoCo's ``struct`` from field ``first`` on (all of it if None)."""
+    from mujoco.introspect import structs
+    fields = structs.STRUCTS[struct].fields
+    names = [f.name for f in fields]
+    start = 0 if first is None else names.index(first)
+    members = [(f.name, _ctype(f.type, structs.STRUCTS)) for f in fields[start:]]
+    return type(f"_{struct}_from_{first}", (ctypes.Structure,), {"_fields_": members})
+
+
+class DataLayout:
+    """Byte offsets of ``ncon``, ``arena`` and ``contact`` in ``mjData`` and of ``geom1`` /
+    ``geom2`` in ``mjContact``, for the installed MuJoCo, checked against the bindings."""
+
+    def __init__(self, data: mujoco.MjData) -> None:
+        tail = _layout("mjData", "ncon")  # ncon follows the timer array: 8-byte aligned
+        energy = data.energy.ctypes.data - data._address
+        base = energy - tail.energy.offset
+        self.ncon = base
+        self.arena = base + tail.arena.offset
+        self.contact = base + tail.contact.offset
+        contact = _layout("mjContact")
+        self.contact_size = ctypes.sizeof(contact)
+        self.geom1 = contact.geom1.offset
+        self.geom2 = contact.geom2.offset
+        if self.contact_size % 4 or self.geom1 % 4 or self.geom2 % 4 or base % 4:
+            raise RuntimeError("unexpected mjData / mjContact alignment")
+        self.check(data)
+
+    def read(self, data: mujoco.MjData, offset: int, ctype) -> int:
+        return ctype.from_address(data._address + offset).value
+
+    def check(self, data: mujoco.MjData) -> None:
+        """Raise if the offsets disagree with what the bindings report for ``data``."""
+        ncon = self.read(data, self.ncon, ctypes.c_int)
+        if ncon != data.ncon:
+            raise RuntimeError(f"mjData layout mismatch: ncon read {ncon}, bindings {data.ncon}")
+        if data.ncon:
+            contacts = data.contact
+            address = self.read(data, self.contact, ctypes.c_void_p)
+            if address != contacts.dist.ctypes.data:
+                raise RuntimeError("mjData layout mismatch: the contact array's address")
+            if (contacts.geom1.strides[0] != self.contact_size or
+                    contacts.geom1.ctypes.data - address != self.geom1 or
+                    contacts.geom2.ctypes.data - address != self.geom2):
+                raise RuntimeError("mjContact layout mismatch")
+
+
+def _view(address: int, ctype, count: int) -> np.ndarray:
+    return np.ctypeslib.as_array((ctype * count).from_address(address))
+
+
+# --- libmujoco through ctypes, callable from numba's nopython code -----------------------------
+_LIB = None
+_P, _I = ctypes.c_void_p, ctypes.c_int
+
+
+def _library():
+    global _LIB
+    if _LIB is None:
+        found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+        if not found:
+            raise RuntimeError("libmujoco not found next to the mujoco bindings")
+        _LIB = ctypes.CDLL(found[0])
+    return _LIB
+
+
+def _cfunc(name: str, args: list):
+    f = getattr(_library(), name)
+    f.argtypes, f.restype = args, None
+    return f
+
+
+AVAILABLE = numba is not None and compiled.AVAILABLE
+if AVAILABLE:
+    _step1 = _cfunc("mj_step1", [_P, _P])
+    _step2 = _cfunc("mj_step2", [_P, _P])
+    _jac_site = _cfunc("mj_jacSite", [_P, _P, _P, _P, _I])
+    _jac_dot = _cfunc("mj_jacDot", [_P, _P, _P, _P, _P, _I])
+    _solve_m = _cfunc("mj_solveM", [_P, _P, _P, _P, _I])
+    _full_m = _cfunc("mj_fullM", [_P, _P, _P])
+    _mat2quat = _cfunc("mju_mat2Quat", [_P, _P])
+    _contact_force = _cfunc("mj_contactForce", [_P, _P, _I, _P])
+
+    # not cached on disk: numba cannot cache a function that calls ctypes pointers (it compiles
+    # once per process, ~2 s)
+    @numba.njit(cache=False, nogil=True)
+    def _period(mp, dp, n_sub, law, qpos, qvel, qfrc_bias, site_xpos, site_xmat, geom_xpos,
+                geom_xmat, ctrl, c0, site, site_body, qs, ds, jdot_on, jac, minv_jt, mass, jdot,
+                target, kp, kd, kv, pos_s, quat_s, q0, pkp, pkd, pon, form, limit, dt,
+                ncon_view, contact_view, arena_addr, arena_i4, stride_i4, geom1_i4, geom2_i4,
+                masks, lever, record_geoms, out_tau, out_energy, out_ee, out_force, out_normal,
+                out_gpos, out_gmat, out_ncon, st_j, st_m, st_lam, st_tw, st_q, st_qd, st_b,
+                st_quat, st_jdq):
+        """Substeps 0..n_sub-1 of one control period (``mj_step1`` of substep 0 already done
+        by the caller). See the module docstring; ``law``: 0 joint torque, 1 joint velocity,
+        2 joint impedance, 3 end-effector impedance."""
+        nv = jac.shape[1]
+        n = out_tau.shape[1]
+        n_meters = masks.shape[0]
+        f6 = np.zeros(6)
+        tau = np.empty(n)
+        acc = np.empty(n)
+        for k in range(n_sub):
+            if k > 0:
+                _step1(mp, dp)
+            # --- the state (vicesbook.control.state.StateReader.read) ---
+            for i in range(n):
+                st_q[i] = qpos[qs + i]
+                st_qd[i] = qvel[ds + i]
+                st_b[i] = qfrc_bias[ds + i]
+            full = law == 3 or k == n_sub - 1  # the joint laws need M at most; the last
+            if law >= 2 or full:               # substep reads all of it (for last_state)
+                _full_m(mp, dp, mass.ctypes.data)
+                for r in range(n):
+                    for c in range(n):
+                        st_m[r, c] = mass[ds + r, ds + c]
+            if full:
+                _jac_site(mp, dp, jac.ctypes.data, jac[3:].ctypes.data, site)
+                _solve_m(mp, dp, minv_jt.ctypes.data, jac.ctypes.data, 6)
+                _mat2quat(st_quat.ctypes.data, site_xmat[site].ctypes.data)
+                for i in range(6):
+                    for j in range(6):
+                        s = 0.0
+                        for c in range(nv):
+                            s += jac[i, c] * minv_jt[j, c]
+                        st_lam[i, j] = s
+                    s = 0.0
+                    for c in range(nv):
+                        s += jac[i, c] * qvel[c]
+                    st_tw[i] = s
+                    for j in range(n):
+                        st_j[i, j] = jac[i, ds + j]
+                if jdot_on:
+                    _jac_dot(mp, dp, jdot.ctypes.data, jdot[3:].ctypes.data,
+                             site_xpos[site].ctypes.data, site_body)
+                    for i in range(6):
+                        s = 0.0
+                        for c in range(nv):
+                            s += jdot[i, c] * qvel[c]
+                        st_jdq[i] = s
+            # --- the law (vicesbook.control.joint / compiled.ee_impedance_torque) ---
+            if law == 3:
+                compiled.ee_impedance_torque(
+                    st_j, st_lam, st_m, st_b, st_q, st_qd, st_tw, site_xpos[site], st_quat,
+                    pos_s[k], quat_s[k], kp[k], kd[k], q0, pkp, pkd, pon, form, st_jdq, jdot_on,
+                    limit, tau)
+            else:
+                if law == 0:
+                    for i in range(n):
+                        tau[i] = target[k, i] + st_b[i]
+                elif law == 1:
+                    for i in range(n):
+                        tau[i] = kv[i] * (target[k, i] - st_qd[i]) + st_b[i]
+                else:
+                    for i in range(n):
+                        acc[i] = kp[k, i] * (target[k, i] - st_q[i]) - kd[k, i] * st_qd[i]
+                    for r in range(n):
+                        s = 0.0
+                        for c in range(n):
+                            s += st_m[r, c] * acc[c]
+                        tau[r] = s + st_b[r]
+                for i in range(n):  # saturate: minimum(maximum(tau, -limit), limit)
+                    v = tau[i]
+                    if v < -limit[i]:
+                        v = -limit[i]
+                    if v > limit[i]:
+                        v = limit[i]
+                    tau[i] = v
+            for i in range(n):
+                ctrl[c0 + i] = tau[i]
+                out_tau[k, i] = tau[i]
+            for i in range(3):
+                out_ee[k, i] = site_xpos[site, i]
+            _step2(mp, dp)
+            # --- meters: energy (sum |tau| dt, sum |tau - h| dt), contact forces, geom poses ---
+            s = 0.0
+            s2 = 0.0
+            for i in range(n):
+                s += abs(tau[i])
+                s2 += abs(tau[i] - st_b[i])
+            out_energy[k, 0] = s * dt
+            out_energy[k, 1] = s2 * dt
+            for mi in range(n_meters):
+                out_force[mi, k] = 0.0
+                out_normal[mi, k] = 0.0
+            ncon = ncon_view[0]
+            out_ncon[0] = ncon
+            if ncon > 0 and n_meters > 0:
+                base = (contact_view[0] - arena_addr) // 4
+                for c in range(ncon):
+                    g1 = arena_i4[base + c * stride_i4 + geom1_i4]
+                    g2 = arena_i4[base + c * stride_i4 + geom2_i4]
+                    measured = False
+                    for mi in range(n_meters):
+                        if g1 < 0 or g2 < 0:
+                            continue
+                        if not ((masks[mi, 0, g1] and masks[mi, 1, g2]) or
+                                (masks[mi, 1, g1] and masks[mi, 0, g2])):
+                            continue
+                        if not measured:
+                            _contact_force(mp, dp, c, f6.ctypes.data)
+                            measured = True
+                        total = math.sqrt(f6[0] * f6[0] + f6[1] * f6[1] + f6[2] * f6[2])
+                        if f6[3] != 0.0 or f6[4] != 0.0 or f6[5] != 0.0:
+                            total += math.sqrt(f6[3] * f6[3] + f6[4] * f6[4] +
+                                               f6[5] * f6[5]) / lever
+                        out_force[mi, k] += total
+                        out_normal[mi, k] += f6[0]
+            for g in range(record_geoms.shape[0]):
+                gid = record_geoms[g]
+                for i in range(3):
+                    out_gpos[k, g, i] = geom_xpos[gid, i]
+                for i in range(9):
+                    out_gmat[k, g, i] = geom_xmat[gid, i]
+
+
+def law_arguments(space) -> tuple:
+    """``(law, target, kp, kd, kv, pos, quat)``: the kernel's view of an action space's current
+    per-substep schedules (set by its last ``plan``; unused entries are empty arrays)."""
+    from vicesbook.control import action_spaces as a
+    empty2, empty1 = np.zeros((space.n_substeps, 1)), np.zeros(1)
+    if isinstance(space, a.EEImpedance):
+        return 3, empty2, space._kp, space._kd, empty1, space._pos, space._quat
+    if isinstance(space, a.JointPosition):
+        return 2, space._q, space._kp, space._kd, empty1, empty2, empty2
+    if isinstance(space, a.JointVelocity):
+        return 1, space._qdot, empty2, empty2, space.kv, empty2, empty2
+    if isinstance(space, a.JointTorque):
+        return 0, space._tau, empty2, empty2, empty1, empty2, empty2
+    raise ValueError(f"no compiled law for action space {space.name!r}; use backend='numpy'")
+
+
+class PeriodRecord:
+    """What one compiled period measured, per substep ``k`` (arrays reused between periods).
+
+    Attributes:
+        torque: (n_sub, n) applied torques, N m (after saturation).
+        energy: (n_sub, 2) ``sum_i |tau_i| dt`` and ``sum_i |tau_i - h_i| dt``, N m s.
+        ee_pos: (n_sub, 3) tool position at the substep's state, world frame, m.
+        force, normal: (n_meters, n_sub) per geom-set pair: sum of the contact force magnitudes
+            (plus contact torques / lever) and sum of the normal components, N.
+        geom_pos, geom_mat: (n_sub, n_geoms, 3 | 9) world pose of the recorded geoms after the
+            substep (their kinematics of that substep).
+    """
+
+    def __init__(self, n_sub: int, n: int, n_meters: int, n_geoms: int) -> None:
+        self.torque = np.zeros((n_sub, n))
+        self.energy = np.zeros((n_sub, 2))
+        self.ee_pos = np.zeros((n_sub, 3))
+        self.force = np.zeros((n_meters, n_sub))
+        self.normal = np.zeros((n_meters, n_sub))
+        self.geom_pos = np.zeros((n_sub, n_geoms, 3))
+        self.geom_mat = np.zeros((n_sub, n_geoms, 9))
+        self.ncon = np.zeros(1, np.int32)
+
+
+class CompiledPeriod:
+    """One control period of an :class:`~vicesbook.control.loop.ArmController` as one compiled
+    call (see the module docstring).
+
+    Args:
+        controller: the arm's controller (its action space must use ``backend="compiled"``).
+        meters: pairs of boolean geom masks ``(in_a, in_b)`` (length ``ngeom``), e.g. from
+            :class:`~vicesbook.tasks.base.ContactForceMeter`; the contacts between the two sets
+            are measured at every substep.
+        record_geoms: geom ids whose pose is recorded at every substep.
+        contact_torque_lever: m; a contact torque tau counts as the force tau / lever (see
+            :data:`vicesbook.tasks.base.CONTACT_TORQUE_LEVER`).
+    """
+
+    def __init__(self, controller, meters=(), record_geoms=(),
+                 contact_torque_lever: float = 0.05) -> None:
+        self._lever = float(contact_torque_lever)
+        if not AVAILABLE:
+            raise ValueError("the compiled period needs numba (pip install numba)")
+        self.controller = c = controller
+        m, d = c._model, c._data
+        self.layout = DataLayout(d)
+        r = c.reader
+        nv, n = m.nv, r.dofs.stop - r.dofs.start
+        self._n = n
+        self._scratch = (np.zeros((6, nv)), np.zeros((6, nv)), np.zeros((nv, nv)),
+                         np.zeros((6, nv)))
+        self._state = (np.zeros((6, n)), np.zeros((n, n)), np.zeros((6, 6)), np.zeros(6),
+                       np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(4), np.zeros(6))
+        masks = np.zeros((len(meters), 2, m.ngeom), np.uint8)
+        for i, (a, b) in enumerate(meters):
+            masks[i, 0], masks[i, 1] = a, b
+        self._masks = masks
+        self._record_geoms = np.asarray(record_geoms, dtype=np.int64).reshape(-1)
+        self.record = PeriodRecord(c.n_substeps, n, len(meters), self._record_geoms.size)
+        lay = self.layout
+        self._ncon = _view(d._address + lay.ncon, ctypes.c_int32, 1)
+        self._contact_ptr = _view(d._address + lay.contact, ctypes.c_uint64, 1)
+        arena = lay.read(d, lay.arena, ctypes.c_void_p)
+        narena = lay.read(d, 0, ctypes.c_int64)  # mjData's first field
+        if hasattr(d, "narena") and int(d.narena) != narena:
+            raise RuntimeError("mjData layout mismatch: narena")
+        self._arena_addr = int(arena)
+        self._arena = _view(arena, ctypes.c_int32, narena // 4)
+        self._keep = (d,)  # the views above point into d's memory
+
+    def run(self, plan) -> PeriodRecord:
+        """``mj_step1``, ``plan(state)`` on the reference state read, then the n substeps.
+        Returns the (reused) record; ``controller.last_torque`` is the last substep's torque."""
+        c = self.controller
+        m, d, r, sp = c._model, c._data, c.reader, c.space
+        mujoco.mj_step1(m, d)
+        plan(r.read(d))
+        law, target, kp, kd, kv, pos, quat = law_arguments(sp)
+        rec, lay = self.record, self.layout
+        ee = (sp._posture_q0, sp._posture_kp, sp._posture_kd, sp.posture is not None,
+              sp._form_code) if law == 3 else (np.zeros(self._n), 0.0, 0.0, False, 0)
+        jdot_on = bool(c.profile.jdot)
+        _period(m._address, d._address, c.n_substeps, law, d.qpos, d.qvel, d.qfrc_bias,
+                d.site_xpos, d.site_xmat, d.geom_xpos, d.geom_xmat, d.ctrl, c._ctrl.start,
+                r._site, r._site_body, r._qpos.start, r.dofs.start, jdot_on, *self._scratch,
+                target, kp, kd, kv, pos, quat, *ee, r._torque_limit, float(m.opt.timestep),
+                self._ncon, self._contact_ptr, self._arena_addr, self._arena,
+                lay.contact_size // 4, lay.geom1 // 4, lay.geom2 // 4, self._masks, self._lever,
+                self._record_geoms, rec.torque, rec.energy, rec.ee_pos, rec.force, rec.normal,
+                rec.geom_pos, rec.geom_mat, rec.ncon, *self._state)
+        if rec.ncon[0] != d.ncon:
+            raise RuntimeError(f"the compiled period read {rec.ncon[0]} contacts, MuJoCo reports "
+                               f"{d.ncon}: mjData layout mismatch")
+        c.last_torque = rec.torque[-1].copy()
+        c._last_state, c._last_period = None, self
+        return rec
+
+    def last_state(self):
+        """The :class:`RobotState` of the period's last substep (from the kernel's buffers)."""
+        from vicesbook.control.state import RobotState
+        j, mass, lam, tw, q, qd, b, quat, jdq = (x.copy() for x in self._state)
+        site = self.controller.reader._site
+        return RobotState(q=q, qdot=qd, mass_matrix=mass, bias=b,
+                          ee_pos_world=self.record.ee_pos[-1].copy(), ee_quat_world=quat,
+                          jac_world=j, ee_twist_world=tw, lambda_inv=lam,
+                          torque_limit=self.controller.reader._torque_limit,
+                          jdot_qdot=jdq if self.controller.profile.jdot else None)
