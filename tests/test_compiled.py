@@ -81,3 +81,27 @@ def test_backends_give_the_same_trajectory(robot, space, profile):
 def test_bad_backend_names_the_choices():
     with pytest.raises(ValueError, match="unknown backend 'cuda'; choose one of compiled, numpy"):
         free_space_controller("panda", "vices", backend="cuda")
+
+
+@pytest.mark.parametrize("interpolate", [True, False])
+@pytest.mark.parametrize("profile", list(PROFILES))
+@pytest.mark.parametrize("space", ["joint_position", "joint_impedance", "ee_low", "vices"])
+def test_the_compiled_plan_gives_the_reference_schedules(space, profile, interpolate):
+    """The compiled backend's per-substep targets and gains (plan and set_goal) equal the numpy
+    interpolation's, action after action."""
+    spaces = [free_space_controller("panda", space, profile=profile, backend=b,
+                                    interpolate=interpolate).space for b in ("numpy", "compiled")]
+    state = free_space_controller("panda", space, profile=profile).read_state()
+    for s in spaces:
+        s.reset(state)
+    rng = np.random.default_rng(11)
+    names = ("_pos", "_quat", "_kp", "_kd") if space.startswith(("ee", "vices")) else \
+        ("_q", "_kp", "_kd")
+    for _ in range(5):
+        a = rng.uniform(-1, 1, spaces[0].dim)
+        for s in spaces:
+            s.plan(a, state)
+        for name in names:
+            ref, fast = getattr(spaces[0], name), getattr(spaces[1], name)
+            assert fast.shape == ref.shape
+            np.testing.assert_allclose(fast, ref, rtol=1e-13, atol=1e-13, err_msg=name)

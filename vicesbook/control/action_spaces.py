@@ -384,9 +384,15 @@ class JointPosition(ActionSpace):
     def set_goal(self, q_goal: np.ndarray, kp: np.ndarray, zeta: np.ndarray) -> None:
         """Interpolate from the previous goal and gains to these (absolute joint positions)."""
         q0, kp0, zeta0 = self._prev
-        self._q = self._schedule(q0, q_goal)
-        self._kp = self._schedule(kp0, kp)
-        self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
+        if self.backend == "numpy":
+            self._q = self._schedule(q0, q_goal)
+            self._kp = self._schedule(kp0, kp)
+            self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
+        else:  # the same rows, compiled (one call instead of ~20 small numpy ones)
+            shape = (self.n_substeps, self.n_joints)
+            self._q, self._kp, self._kd = np.empty(shape), np.empty(shape), np.empty(shape)
+            compiled.linear_rows(q0, np.asarray(q_goal, float), self.interpolate, self._q)
+            compiled.gain_rows(kp0, kp, zeta0, zeta, self.interpolate, self._kp, self._kd)
         self._prev = (np.asarray(q_goal, float).copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
@@ -486,7 +492,11 @@ class EEImpedance(ActionSpace):
     def plan(self, action, state: RobotState) -> None:
         values = self.decode(action)
         pos_goal = state.ee_pos_world + values["delta_pos"]
-        quat_goal = rotate_quat(values["delta_ori"], state.ee_quat_world)
+        if self.backend == "numpy":
+            quat_goal = rotate_quat(values["delta_ori"], state.ee_quat_world)
+        else:
+            quat_goal = np.empty(4)
+            compiled.rotate_quat(values["delta_ori"], state.ee_quat_world, quat_goal)
         self.set_goal(pos_goal, quat_goal, *self._gains(values))
 
     def set_goal(self, pos_goal: np.ndarray, quat_goal: np.ndarray, kp: np.ndarray,
@@ -494,11 +504,19 @@ class EEImpedance(ActionSpace):
         """Interpolate from the previous goal and gains to these (absolute, world frame)."""
         p0, q0, kp0, zeta0 = self._prev
         n = self.n_substeps
-        self._pos = self._schedule(p0, pos_goal)
-        self._quat = (slerp_schedule(q0, quat_goal, n) if self.interpolate
-                      else np.tile(quat_goal, (n, 1)))
-        self._kp = self._schedule(kp0, kp)
-        self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
+        if self.backend == "numpy":
+            self._pos = self._schedule(p0, pos_goal)
+            self._quat = (slerp_schedule(q0, quat_goal, n) if self.interpolate
+                          else np.tile(quat_goal, (n, 1)))
+            self._kp = self._schedule(kp0, kp)
+            self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
+        else:  # the same rows, compiled (one call instead of ~40 small numpy ones)
+            self._pos, self._quat = np.empty((n, 3)), np.empty((n, 4))
+            self._kp, self._kd = np.empty((n, 6)), np.empty((n, 6))
+            compiled.linear_rows(p0, np.asarray(pos_goal, float), self.interpolate, self._pos)
+            compiled.slerp_rows(q0, np.asarray(quat_goal, float), self.interpolate, self._quat)
+            compiled.gain_rows(kp0, np.asarray(kp, float), zeta0, np.asarray(zeta, float),
+                               self.interpolate, self._kp, self._kd)
         self._prev = (np.asarray(pos_goal, float).copy(), self._quat[-1].copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:

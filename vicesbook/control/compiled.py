@@ -234,3 +234,62 @@ def ee_impedance_torque(jac, lambda_inv, mass, bias, q, qdot, twist, ee_pos, ee_
         elif v < -limit[j]:
             v = -limit[j]
         out[j] = v
+
+
+# --- the plan's schedules (vicesbook.control.interpolation, compiled) --------------------------
+@_njit
+def quat_from_rotvec(rotvec, out):
+    """Unit quaternion (w x y z) of a rotation vector (``interpolation.quat_from_rotvec``)."""
+    angle = math.sqrt(rotvec[0] * rotvec[0] + rotvec[1] * rotvec[1] + rotvec[2] * rotvec[2])
+    half = 0.5 * angle
+    scale = math.sin(half) / angle if angle > 1e-12 else 0.5
+    out[0] = math.cos(half)
+    out[1], out[2], out[3] = scale * rotvec[0], scale * rotvec[1], scale * rotvec[2]
+
+
+@_njit
+def rotate_quat(rotvec_world, quat, out):
+    """``exp([rotvec]x) R`` into ``out`` (``interpolation.rotate_quat``)."""
+    rot = np.empty(4)
+    quat_from_rotvec(rotvec_world, rot)
+    _quat_mul(rot, quat, out)
+
+
+@_njit
+def linear_rows(start, end, interpolate, out):
+    """Rows ``start + (k / n) (end - start)``, k = 1..n (or ``end`` held: ``interpolate`` off)."""
+    n = out.shape[0]
+    for k in range(n):
+        alpha = (k + 1) / n
+        for i in range(start.shape[0]):
+            out[k, i] = start[i] + alpha * (end[i] - start[i]) if interpolate else end[i]
+
+
+@_njit
+def gain_rows(kp0, kp, zeta0, zeta, interpolate, out_kp, out_kd):
+    """Stiffness rows and ``kd = 2 zeta sqrt(kp)`` rows from interpolated kp and zeta."""
+    linear_rows(kp0, kp, interpolate, out_kp)
+    n = out_kp.shape[0]
+    for k in range(n):
+        alpha = (k + 1) / n
+        for i in range(kp.shape[0]):
+            z = zeta0[i] + alpha * (zeta[i] - zeta0[i]) if interpolate else zeta[i]
+            out_kd[k, i] = 2.0 * z * math.sqrt(out_kp[k, i])
+
+
+@_njit
+def slerp_rows(quat_start, quat_end, interpolate, out):
+    """Rows ``exp((k / n) e) R_start`` with ``e = R_end (-) R_start`` (``slerp_schedule``), or
+    ``quat_end`` held (``interpolate`` off)."""
+    n = out.shape[0]
+    if not interpolate:
+        for k in range(n):
+            out[k, :] = quat_end
+        return
+    e = np.empty(3)
+    orientation_error(quat_end, quat_start, e)
+    step = np.empty(3)
+    for k in range(n):
+        alpha = (k + 1) / n
+        step[0], step[1], step[2] = alpha * e[0], alpha * e[1], alpha * e[2]
+        rotate_quat(step, quat_start, out[k])
