@@ -199,3 +199,22 @@ def test_the_reference_loop_can_be_chosen_per_environment():
     env.uses_compiled_period = True
     assert env.uses_compiled_period
     assert make("door", "panda_real", "vices", seed=0).uses_compiled_period is False
+
+
+@pytest.mark.parametrize("task,options", [("door", {}), ("wiping", {"observation": "lowdim"})])
+def test_a_diverging_step_is_metered_as_on_the_reference_loop(task, options):
+    """MuJoCo resets an exploded state mid-step; both paths then drop the last substep's meters
+    and end the episode with the flag."""
+    envs = [make(task, "panda", "vices", seed=0, action_space_options={"backend": b}, **options)
+            for b in ("numpy", "compiled")]
+    summaries = []
+    for env in envs:
+        env.reset()
+        env.step(np.zeros(env.action_spec().shape))
+        env.physics.data.qvel[:] = 1e12
+        ts = env.step(np.zeros(env.action_spec().shape))
+        assert ts.last() and env.task.meters.diverged
+        summaries.append(env.task.meters.summary())
+        assert env.task.meters.force_samples == 25 + 24
+    for key, value in summaries[0].items():
+        assert summaries[1][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
