@@ -216,5 +216,74 @@ def test_a_diverging_step_is_metered_as_on_the_reference_loop(task, options):
         assert ts.last() and env.task.meters.diverged
         summaries.append(env.task.meters.summary())
         assert env.task.meters.force_samples == 25 + 24
+        summaries[-1]["observation"] = ts.observation  # of the state MuJoCo reset to
+    for key, obs in summaries[0].pop("observation").items():
+        np.testing.assert_allclose(summaries[1]["observation"][key], obs, atol=1e-12, err_msg=key)
+    summaries[1].pop("observation")
     for key, value in summaries[0].items():
         assert summaries[1][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+def test_an_observable_read_within_the_step_runs_the_reference_loop():
+    """A buffer of 5 substeps (or a delay) needs the intermediate states: the reference loop."""
+    envs = [make("path_following", "panda", "vices", seed=0, action_space_options={"backend": b})
+            for b in ("numpy", "compiled")]
+    for env in envs:
+        env.task.observables["ee_pos"].configure(buffer_size=5)  # applies from the next reset
+    rows = []
+    for env in envs:
+        env.reset()
+        assert not env.uses_compiled_period
+        rows.append(env.step(0.5 * np.ones(env.action_spec().shape)).observation["ee_pos"])
+    assert rows[1].shape == (5, 3) and len(np.unique(rows[1][:, 1])) == 5  # five substeps
+    np.testing.assert_allclose(rows[1], rows[0], atol=1e-9)
+
+
+def test_per_substep_code_the_kernel_does_not_know_runs_the_reference_loop():
+    from vicesbook.control.action_spaces import Vices
+    from vicesbook.tasks.base import ContactForceMeter
+
+    class Scaled(Vices):
+        def torque(self, k, state):
+            return 0.5 * super().torque(k, state)
+
+    env = make("door", "panda", "vices", seed=0)
+    env.task.controller.space.__class__ = Scaled
+    env.task._period_built = False
+    assert not env.uses_compiled_period
+
+    class Doubled(ContactForceMeter):
+        def measure(self):
+            total, normal = super().measure()
+            return 2 * total, 2 * normal
+
+    env = make("door", "panda", "vices", seed=0)
+    env.task._force_meter.__class__ = Doubled
+    env.task._period_built = False
+    assert not env.uses_compiled_period
+    calls = []
+    env = make("door", "panda", "vices", seed=0)
+    env.add_extra_hook("before_substep", lambda physics, action, random_state: calls.append(1))
+    env.reset()
+    env.step(np.zeros(env.action_spec().shape))
+    assert not env.uses_compiled_period and len(calls) == 25
+
+
+def test_a_compiled_period_cannot_be_copied():
+    env = make("door", "panda", "vices", seed=0)
+    with pytest.raises(TypeError, match="cannot be copied"):
+        copy.deepcopy(env.task.compiled_period)
+
+
+@pytest.mark.parametrize("space", ["joint_position", "ee_medium"])
+def test_scalar_gains_in_set_goal_work_on_both_backends(space):
+    spaces = [free_space_controller("panda", space, backend=b).space for b in ("numpy", "compiled")]
+    state = free_space_controller("panda", space).read_state()
+    for s in spaces:
+        s.reset(state)
+        if space == "joint_position":
+            s.set_goal(state.q + 0.1, 40.0, 0.9)
+        else:
+            s.set_goal(state.ee_pos_world + 0.02, state.ee_quat_world, 80.0, 0.8)
+    for name in ("_kp", "_kd"):
+        np.testing.assert_allclose(getattr(spaces[1], name), getattr(spaces[0], name), rtol=1e-13)

@@ -114,6 +114,12 @@ def _check_config(cls, overrides: dict):
     return cls(**overrides)
 
 
+def _row(x, n: int) -> np.ndarray:
+    """``x`` (a scalar or an (n,) array) as a contiguous float (n,) row, for the compiled
+    schedules (numpy broadcasts a scalar gain by itself)."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
+
+
 class ActionSpace:
     """Base class. Subclasses define ``name``, ``fields`` and the plan / torque methods.
 
@@ -389,10 +395,11 @@ class JointPosition(ActionSpace):
             self._kp = self._schedule(kp0, kp)
             self._kd = 2.0 * self._schedule(zeta0, zeta) * np.sqrt(self._kp)
         else:  # the same rows, compiled (one call instead of ~20 small numpy ones)
-            shape = (self.n_substeps, self.n_joints)
+            shape, n = (self.n_substeps, self.n_joints), self.n_joints
             self._q, self._kp, self._kd = np.empty(shape), np.empty(shape), np.empty(shape)
-            compiled.linear_rows(q0, np.asarray(q_goal, float), self.interpolate, self._q)
-            compiled.gain_rows(kp0, kp, zeta0, zeta, self.interpolate, self._kp, self._kd)
+            compiled.linear_rows(_row(q0, n), _row(q_goal, n), self.interpolate, self._q)
+            compiled.gain_rows(_row(kp0, n), _row(kp, n), _row(zeta0, n), _row(zeta, n),
+                               self.interpolate, self._kp, self._kd)
         self._prev = (np.asarray(q_goal, float).copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
@@ -513,9 +520,9 @@ class EEImpedance(ActionSpace):
         else:  # the same rows, compiled (one call instead of ~40 small numpy ones)
             self._pos, self._quat = np.empty((n, 3)), np.empty((n, 4))
             self._kp, self._kd = np.empty((n, 6)), np.empty((n, 6))
-            compiled.linear_rows(p0, np.asarray(pos_goal, float), self.interpolate, self._pos)
-            compiled.slerp_rows(q0, np.asarray(quat_goal, float), self.interpolate, self._quat)
-            compiled.gain_rows(kp0, np.asarray(kp, float), zeta0, np.asarray(zeta, float),
+            compiled.linear_rows(_row(p0, 3), _row(pos_goal, 3), self.interpolate, self._pos)
+            compiled.slerp_rows(_row(q0, 4), _row(quat_goal, 4), self.interpolate, self._quat)
+            compiled.gain_rows(_row(kp0, 6), _row(kp, 6), _row(zeta0, 6), _row(zeta, 6),
                                self.interpolate, self._kp, self._kd)
         self._prev = (np.asarray(pos_goal, float).copy(), self._quat[-1].copy(), kp, zeta)
 

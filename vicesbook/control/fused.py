@@ -117,6 +117,34 @@ class DataLayout:
                 raise RuntimeError("mjContact layout mismatch")
 
 
+_LAYOUT_CHECKED = False
+_PROBE_XML = """<mujoco><worldbody><geom type="plane" size="1 1 0.1"/>
+<body pos="0 0 0.09"><freejoint/><geom type="box" size="0.1 0.1 0.1"/></body>
+<body pos="0.5 0 0.09"><freejoint/><geom type="sphere" size="0.1"/></body>
+</worldbody></mujoco>"""
+
+
+def check_layout() -> None:
+    """Check :class:`DataLayout` once per process on a scene with contacts (a box and a sphere
+    resting on a plane): ncon, the contact array's address and the geom fields' offsets."""
+    global _LAYOUT_CHECKED
+    if _LAYOUT_CHECKED:
+        return
+    model = mujoco.MjModel.from_xml_string(_PROBE_XML)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    if data.ncon < 2:
+        raise RuntimeError("the layout probe scene has no contacts")
+    layout = DataLayout(data)
+    address = layout.read(data, layout.contact, ctypes.c_void_p)
+    for i in range(data.ncon):
+        g = [ctypes.c_int.from_address(address + i * layout.contact_size + off).value
+             for off in (layout.geom1, layout.geom2)]
+        if g != [int(data.contact.geom1[i]), int(data.contact.geom2[i])]:
+            raise RuntimeError("mjContact layout mismatch: geom ids")
+    _LAYOUT_CHECKED = True
+
+
 def _view(address: int, ctype, count: int) -> np.ndarray:
     return np.ctypeslib.as_array((ctype * count).from_address(address))
 
@@ -258,7 +286,10 @@ if AVAILABLE:
             ncon = ncon_view[0]
             out_ncon[0] = ncon
             if ncon > 0 and n_meters > 0:
-                base = (contact_view[0] - arena_addr) // 4
+                base = (np.int64(contact_view[0]) - arena_addr) // 4
+                if base < 0 or base + ncon * stride_i4 > arena_i4.shape[0]:
+                    out_ncon[0] = -1  # the contact array is not where the layout says: stop
+                    return
                 for c in range(ncon):
                     g1 = arena_i4[base + c * stride_i4 + geom1_i4]
                     g2 = arena_i4[base + c * stride_i4 + geom2_i4]
@@ -284,6 +315,16 @@ if AVAILABLE:
                     out_gpos[k, g, i] = geom_xpos[gid, i]
                 for i in range(9):
                     out_gmat[k, g, i] = geom_xmat[gid, i]
+
+
+def has_compiled_law(space) -> bool:
+    """Whether the kernel computes ``space``'s torque: one of the eight spaces, its ``torque``
+    not redefined by a subclass."""
+    from vicesbook.control import action_spaces as a
+    for base in (a.EEImpedance, a.JointPosition, a.JointVelocity, a.JointTorque):
+        if isinstance(space, base):
+            return type(space).torque is base.torque
+    return False
 
 
 def law_arguments(space) -> tuple:
@@ -341,8 +382,10 @@ class CompiledPeriod:
     """
 
     def __init__(self, controller, meters=(), record_geoms=(),
-                 contact_torque_lever: float = 0.05) -> None:
+                 contact_torque_lever: float = 0.05, dt: float | None = None) -> None:
         self._lever = float(contact_torque_lever)
+        self._dt = float(controller._model.opt.timestep if dt is None else dt)
+        check_layout()
         if not AVAILABLE:
             raise ValueError("the compiled period needs numba (pip install numba)")
         self.controller = c = controller
@@ -393,11 +436,22 @@ class CompiledPeriod:
                 self._record_geoms, rec.torque, rec.energy, rec.ee_pos, rec.force, rec.normal,
                 rec.geom_pos, rec.geom_mat, rec.ncon, *self._state)
         if rec.ncon[0] != d.ncon:
-            raise RuntimeError(f"the compiled period read {rec.ncon[0]} contacts, MuJoCo reports "
-                               f"{d.ncon}: mjData layout mismatch")
+            raise RuntimeError(f"the compiled period read {rec.ncon[0]} contacts (-1: outside the "
+                               f"arena), MuJoCo reports {d.ncon}: mjData layout mismatch")
         c.last_torque = rec.torque[-1].copy()
         c._last_state, c._last_period = None, self
         return rec
+
+    def has_headroom(self) -> bool:
+        """Whether MuJoCo's arena has stayed under half full so far (``maxuse_arena``). MuJoCo's
+        C errors (an arena overflow) cannot be raised through the kernel's direct calls: they end
+        the process. Beyond half, control steps use the reference loop, where they raise."""
+        d = self.controller._data
+        return d.maxuse_arena <= 0.5 * self._arena.size * 4
+
+    def __reduce__(self):
+        raise TypeError("a CompiledPeriod points into one MjData's memory and cannot be copied "
+                        "or pickled; build the environment again")
 
     def last_state(self):
         """The :class:`RobotState` of the period's last substep (from the kernel's buffers)."""

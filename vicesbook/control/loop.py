@@ -83,16 +83,19 @@ class ArmController:
     def last_state(self, state: RobotState | None) -> None:
         self._last_state, self._last_period = state, None
 
-    def compiled_period(self, meters=(), record_geoms=(), contact_torque_lever: float = 0.05):
+    def compiled_period(self, meters=(), record_geoms=(), contact_torque_lever: float = 0.05,
+                        dt: float | None = None):
         """A :class:`~vicesbook.control.fused.CompiledPeriod` of this controller: a control
         period (``plan`` + n substeps + meters) as one compiled call; None where the action
-        space's backend is ``numpy``, numba is missing or a subclass redefines the substep
-        (then use :meth:`substeps`)."""
+        space's backend is ``numpy``, numba is missing, or a subclass redefines the substep or the
+        action space's ``torque`` (then use :meth:`substeps`). ``dt``: the meters' time step, s
+        (default: the model's)."""
         from vicesbook.control import fused
         if (self.space.backend != "compiled" or not fused.AVAILABLE
-                or type(self).substep is not ArmController.substep):  # e.g. the real proxy's
+                or type(self).substep is not ArmController.substep  # e.g. the real proxy's
+                or not fused.has_compiled_law(self.space)):
             return None
-        return fused.CompiledPeriod(self, meters, record_geoms, contact_torque_lever)
+        return fused.CompiledPeriod(self, meters, record_geoms, contact_torque_lever, dt)
 
     def home_state(self) -> RobotState:
         """The state at the arm's nominal configuration, at rest (restores the current state)."""

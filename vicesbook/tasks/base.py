@@ -73,7 +73,6 @@ START_NOISE = 0.02  # rad: joint noise of the start pose (robosuite's default in
 # m: a contact torque tau counts as the force tau / 0.05 m: the force at the tool centre point
 # (5-6 cm from the flange on both tools) that loads the flange with the same moment
 CONTACT_TORQUE_LEVER = 0.05
-_UNBUILT = object()  # a task's compiled period before its first use
 FORCE_LOG_CAPACITY = 8192  # substeps of contact force preallocated per episode (grows if needed)
 
 
@@ -352,6 +351,7 @@ class ControlledTask(composer.Task):
         self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
         self.controller: ArmController | None = None
         self._compiled_period = None
+        self._period_built = self._period_diverged = False
         self.meters = self._meters_class()
         self.last_reward_terms: dict[str, float] = {}
         self._terms: dict[str, float] = {}
@@ -435,7 +435,9 @@ class ControlledTask(composer.Task):
         robot_geoms = list(self._arm.mjcf_model.find_all("geom"))
         self._force_meter = ContactForceMeter(physics, robot_geoms, env_geoms)
         self._collision_meter = ContactForceMeter(physics, self._arm.collision_geoms, env_geoms)
-        self._compiled_period = _UNBUILT  # built on first use, after the subclasses' after_compile
+        self._compiled_period = None  # built on first use, after the subclasses' after_compile
+        self._period_built = False
+        self._period_diverged = False
         joints = physics.bind(self._arm.joints)
         self._joint_range = np.array(joints.range)
         self.substep_ee_pos = np.zeros((N_SUBSTEPS, 3))  # tool position at each substep's start
@@ -506,23 +508,28 @@ class ControlledTask(composer.Task):
     @property
     def compiled_period(self):
         """The :class:`~vicesbook.control.fused.CompiledPeriod` this task's control steps use, or
-        None (the reference loop: ``backend="numpy"`` in ``action_space_options``, the real
-        proxy, or a subclass whose ``control_substep`` has no matching ``_after_period``)."""
-        if self._compiled_period is _UNBUILT:
+        None: the reference loop runs where the action space's backend is ``numpy``, for the
+        real proxy, and wherever per-substep code the kernel does not know of is defined: a
+        subclass whose ``control_substep`` has no matching ``_after_period``, an action space
+        that redefines ``torque``, a force meter that redefines ``measure``."""
+        if not self._period_built:
             # meter 0 is the robot-environment force meter, then the task's own (_period_meters)
             meters = [self._force_meter] + self._period_meters()
-            self._compiled_period = self.controller.compiled_period(
-                [(mt.in_a, mt.in_b) for mt in meters], self._period_geoms(), CONTACT_TORQUE_LEVER)
-        if self._compiled_period is None:
-            return None
-        mro = type(self).__mro__
-        sub = next(c for c in mro if "control_substep" in vars(c))
-        after = next(c for c in mro if "_after_period" in vars(c))
-        return self._compiled_period if issubclass(after, sub) else None
+            mro = type(self).__mro__
+            sub = next(c for c in mro if "control_substep" in vars(c))
+            after = next(c for c in mro if "_after_period" in vars(c))
+            if issubclass(after, sub) and all(type(mt).measure is ContactForceMeter.measure
+                                              for mt in meters):
+                self._compiled_period = self.controller.compiled_period(
+                    [(mt.in_a, mt.in_b) for mt in meters], self._period_geoms(),
+                    CONTACT_TORQUE_LEVER, PHYSICS_TIMESTEP)
+            self._period_built = True
+        return self._compiled_period
 
     def control_period(self, physics) -> None:
         """The whole control step as one compiled period: the same physics, torques and meters as
-        ``control_substep`` for k = 0..n-1 (tests: ``tests/test_fused.py``)."""
+        ``control_substep`` for k = 0..n-1 (tests: ``tests/test_fused.py``). A divergence is
+        raised by :meth:`end_period`, at the step's last substep, as on the reference loop."""
         ctrl = self.controller
         record = self._compiled_period.run(self._plan)
         n = ctrl.n_substeps
@@ -539,13 +546,18 @@ class ControlledTask(composer.Task):
         m.record_forces(forces)
         contact = forces > 0.0
         self.step_contact_substeps = int(contact.sum())
-        self.step_force_max = float(forces.max()) if contact.any() else 0.0
+        self.step_force_max = float(forces[contact].max()) if contact.any() else 0.0
         over = forces[forces > PAYLOAD]
         self.step_force_excess = float(((over - PAYLOAD) / (PAYLOAD * n)).sum())
         self.step_force_over = float((over / n).sum())
         self._after_period(physics, record, upto)
-        if diverged:
-            m.diverged = True
+        self._period_diverged = diverged
+
+    def end_period(self) -> None:
+        """Called at a compiled step's last substep: raise the divergence it found, if any."""
+        if self._period_diverged:
+            self._period_diverged = False
+            self.meters.diverged = True
             raise control.PhysicsError("physics diverged (MuJoCo flagged a bad qpos/qvel/qacc)")
 
     def after_step(self, physics, random_state) -> None:
@@ -628,6 +640,7 @@ class ControlledEnvironment(composer.Environment):
         kwargs.setdefault("recompile_mjcf_every_episode", False)
         super().__init__(task, time_limit=task.time_limit, random_state=random_state, **kwargs)
         self._substep_index = 0
+        self._extra_substep_hooks = False
         self._substep_hooks = self._has_substep_hooks()
         self._compiled_wanted = True
         self._compiled_now = False
@@ -636,8 +649,9 @@ class ControlledEnvironment(composer.Environment):
         """Whether an entity or the task acts between physics substeps (then the reference loop
         runs, which calls those hooks; the compiled period cannot)."""
         task = self._task
-        if any(getattr(type(task), h) is not getattr(composer.Task, h)
-               for h in ("before_substep", "after_substep")):
+        if self._extra_substep_hooks or any(
+                getattr(type(task), h) is not getattr(composer.Task, h)
+                for h in ("before_substep", "after_substep")):
             return True
         return any(getattr(type(e), h) is not getattr(composer.Entity, h)
                    for e in task.root_entity.iter_entities()
@@ -645,18 +659,29 @@ class ControlledEnvironment(composer.Environment):
 
     def add_extra_hook(self, hook_name, hook_callable):
         if hook_name in ("before_substep", "after_substep"):
-            self._substep_hooks = True
+            self._extra_substep_hooks = self._substep_hooks = True
         super().add_extra_hook(hook_name, hook_callable)
+
+    def reset(self):
+        self._substep_hooks = self._has_substep_hooks()  # entities may have been attached since
+        return super().reset()
 
     @property
     def uses_compiled_period(self) -> bool:
         """True when each control step runs as one compiled period (see
         :meth:`ControlledTask.control_period`), False on the reference loop (``control_substep``
         per physics step). Set it to False to step through the reference loop with the same
-        laws; setting True has an effect only where the compiled period applies (the action
-        space's backend is ``compiled``, no substep hooks, not the real proxy)."""
+        laws. The compiled period applies where the action space's backend is ``compiled``, no
+        hook acts between substeps, every observable is read at the end of the step only (no
+        delay, buffer or other interval, as configured at the last reset: composer applies an
+        observable's configuration at resets), the control step has the controller's substeps,
+        and the task defines no per-substep code the kernel does not know of (see
+        :attr:`ControlledTask.compiled_period`)."""
+        task = self._task
         return (self._compiled_wanted and not self._substep_hooks
-                and self._task.compiled_period is not None)
+                and task.compiled_period is not None
+                and self._n_sub_steps == task.controller.n_substeps
+                and self._observation_updater.end_of_step_only)
 
     @uses_compiled_period.setter
     def uses_compiled_period(self, value: bool) -> None:
@@ -669,8 +694,10 @@ class ControlledEnvironment(composer.Environment):
 
     def step(self, action):
         self._substep_index = 0
-        self._compiled_now = self.uses_compiled_period
         task = self._task
+        # the step runs compiled where it may, and while MuJoCo's arena has room (a C error
+        # inside the kernel would end the process; on the reference loop it raises)
+        self._compiled_now = self.uses_compiled_period and task.compiled_period.has_headroom()
         diverged_before = task.meters.diverged
         timestep = super().step(action)
         if task.meters.diverged and not diverged_before:
@@ -687,7 +714,10 @@ class ControlledEnvironment(composer.Environment):
         if self._compiled_now:
             if k == 0:
                 self._task.control_period(self._physics)
+            if k == self._n_sub_steps - 1:
+                self._task.end_period()
             return
+        self._hooks.before_substep(self._physics_proxy, action, self._random_state)
         self._task.control_substep(self._physics, k)
         self._hooks.after_substep(self._physics_proxy, self._random_state)
 
@@ -698,6 +728,14 @@ class _Updater(observation.Updater):
     (24 of a control step's 25 calls evaluate nothing with one-sample buffers)."""
 
     _next_due = None
+    end_of_step_only = True  # every enabled observable is read at a step's last substep only
+
+    def reset(self, physics, random_state):
+        super().reset(physics, random_state)
+        self.end_of_step_only = all(
+            e.update_interval == observation.updater.DEFAULT_UPDATE_INTERVAL
+            and e.delay == observation.updater.DEFAULT_DELAY and e.buffer_size == 1
+            for e in self._enabled_list)
 
     def prepare_for_next_control_step(self):
         super().prepare_for_next_control_step()
