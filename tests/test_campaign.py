@@ -247,31 +247,46 @@ def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(t
     proof = trains[0].run_dir(plan)
     proof.mkdir(parents=True)
     (proof / "done.json").write_text("{}")
-    # the plan's conditions over the last 10 iterations: wiped >= 0.7, contact force < 40 N
-    for level, force, expected in ((0.5, 30.0, "blocked"), (0.8, 61.5, "blocked"),
+    # the plan's conditions: wiped >= 0.7 over the last 10 iterations, and a contact force
+    # below 40 N in the deterministic Panda evaluation (the training curve's force is ignored)
+    assert gate(plan, others[0]) == (False, "waits for the Panda evaluation of the proof run "
+                                     "phase1/wiping/vices/s0")
+    for level, force, expected in ((0.5, 30.0, "blocked"), (0.8, 41.5, "blocked"),
                                    (0.8, 30.0, "pending")):
         pd.DataFrame({"episode/success": [0.1] * 5 + [level] * 10,
-                      "episode/force_mean_contact": [90.0] * 5 + [force] * 10}
-                     ).to_csv(proof / "metrics.csv")
+                      "episode/force_mean_contact": [90.0] * 15}).to_csv(proof / "metrics.csv")
+        pd.DataFrame({"success": [1.0] * 20, "force_mean_contact": [force - 5, force + 5] * 10}
+                     ).to_csv(proof / "eval_panda.csv")
         table = status_table(plan).set_index("item")
         assert table.loc[others[0].id, "state"] == expected
-    pd.DataFrame({"episode/success": [0.8] * 10, "episode/force_mean_contact": [61.5] * 10}
-                 ).to_csv(proof / "metrics.csv")
+    pd.DataFrame({"episode/success": [0.8] * 10}).to_csv(proof / "metrics.csv")
+    pd.DataFrame({"force_mean_contact": [61.5] * 20}).to_csv(proof / "eval_panda.csv")
     assert gate(plan, others[0]) == (False, "the proof run phase1/wiping/vices/s0 reached "
-                                     "episode/force_mean_contact 61.500 >= 40 (last 10 "
-                                     "iterations): find out why before spending the other runs")
+                                     "force_mean_contact 61.500 >= 40 (20 evaluation "
+                                     "episodes): find out why before spending the other runs")
     # a missing column, or fewer than `window` values, keeps the gate closed
-    pd.DataFrame({"episode/success": [0.9] * 10}).to_csv(proof / "metrics.csv")
+    pd.DataFrame({"episode/success": [0.9] * 10}).to_csv(proof / "eval_panda.csv")
     assert gate(plan, others[0])[1].startswith(
-        "the proof run phase1/wiping/vices/s0 reached no column episode/force_mean_contact")
-    pd.DataFrame({"episode/success": [0.9] * 3, "episode/force_mean_contact": [20.0] * 3}
-                 ).to_csv(proof / "metrics.csv")
-    assert "has 3 values in the last 10 iterations" in gate(plan, others[0])[1]
-    pd.DataFrame({"episode/success": [0.9] * 10, "episode/force_mean_contact": [20.0] * 10}
-                 ).to_csv(proof / "metrics.csv")
+        "the proof run phase1/wiping/vices/s0 reached no column force_mean_contact (evaluation)")
+    pd.DataFrame({"force_mean_contact": [20.0] * 20}).to_csv(proof / "eval_panda.csv")
+    pd.DataFrame({"episode/success": [0.9] * 3}).to_csv(proof / "metrics.csv")
+    assert "episode/success has 3 values in the last 10 iterations" in gate(plan, others[0])[1]
+    pd.DataFrame({"episode/success": [0.9] * 10}).to_csv(proof / "metrics.csv")
     assert gate(plan, others[0]) == (True, "")
     states = status_table(plan).set_index("item")["state"]
     assert states["phase1/door/vices/s0"] == "pending"  # other tasks are never gated
+    # training-curve conditions (the default source) work as before
+    spec = {"run": trains[0].id, "window": 10, "conditions": [
+        {"column": "episode/force_mean_contact", "below": 40.0}]}
+    plan.data["order"]["gates"]["wiping"] = spec
+    pd.DataFrame({"episode/force_mean_contact": [61.5] * 10}).to_csv(proof / "metrics.csv")
+    assert gate(plan, others[0]) == (False, "the proof run phase1/wiping/vices/s0 reached "
+                                     "episode/force_mean_contact 61.500 >= 40 (last 10 "
+                                     "iterations): find out why before spending the other runs")
+    spec["conditions"][0]["source"] = "the curve"
+    with pytest.raises(ValueError, match="unknown source 'the curve'; choose one of training, "
+                                         "evaluation"):
+        gate(plan, others[0])
 
 
 def test_vices_path_following_evaluation_writes_the_trace_and_claim_10s_statistic(tmp_path):

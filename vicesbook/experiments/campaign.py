@@ -162,11 +162,19 @@ def training_items(plan: Plan) -> list[Item]:
     return sorted(items, key=lambda it: first.index(it.id) if it.id in first else len(first))
 
 
-def gate_conditions(spec: dict) -> list[tuple[str, str, float]]:
-    """A gate's conditions as (column, "at_least" | "below", value): ``conditions = [{column,
-    at_least | below}, ...]``, or the short form ``column`` and ``level`` (at least)."""
+GATE_SOURCES = ("training", "evaluation")
+
+
+def gate_conditions(spec: dict) -> list[tuple[str, str, float, str]]:
+    """A gate's conditions as (column, "at_least" | "below", value, source): ``conditions =
+    [{column, at_least | below, source}, ...]``, or the short form ``column`` and ``level`` (at
+    least). ``source``: ``training`` (default: the mean of a ``metrics.csv`` column over the
+    proof's last ``window`` iterations) or ``evaluation`` (the mean of an ``eval_panda.csv``
+    column over the proof's deterministic Panda evaluation episodes, the statistic the findings
+    use)."""
     if "conditions" not in spec:
-        return [(spec.get("column", "episode/success"), "at_least", float(spec["level"]))]
+        return [(spec.get("column", "episode/success"), "at_least", float(spec["level"]),
+                 "training")]
     if not spec["conditions"]:
         raise ValueError("plan order.gates: an empty conditions list would open the gate "
                          "unconditionally; give at least one condition")
@@ -176,15 +184,20 @@ def gate_conditions(spec: dict) -> list[tuple[str, str, float]]:
         if "column" not in c or len(kinds) != 1:
             raise ValueError(f"plan order.gates condition {c!r}: give a column and exactly one "
                              "of at_least, below")
-        out.append((c["column"], kinds[0], float(c[kinds[0]])))
+        source = c.get("source", "training")
+        if source not in GATE_SOURCES:
+            raise ValueError(f"plan order.gates condition {c!r}: unknown source {source!r}; "
+                             f"choose one of {', '.join(GATE_SOURCES)}")
+        out.append((c["column"], kinds[0], float(c[kinds[0]]), source))
     return out
 
 
 def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     """Whether ``order.gates`` lets a training item of this task start: a gate names a proof run
-    and conditions on its training curves (each curve's mean over the last ``window``
-    iterations, e.g. wiped fraction at least 0.7 and mean contact force below 40 N) that must
-    hold once it is finished, before the task's other runs may spend CPU."""
+    and conditions that must hold once it is finished, before the task's other runs may spend
+    CPU: on its training curves (each curve's mean over the last ``window`` iterations, e.g.
+    wiped fraction at least 0.7) or on its deterministic Panda evaluation (the episodes' mean,
+    e.g. contact force below 40 N); see :func:`gate_conditions`."""
     spec = plan.data.get("order", {}).get("gates", {}).get(item.task)
     if not spec or item.kind == "eval" or item.run_id == spec["run"]:
         return True, ""
@@ -194,26 +207,38 @@ def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     run_dir = proof.run_dir(plan)
     if not (run_dir / "done.json").exists():
         return False, f"waits for the proof run {proof.id}"
+    conditions = gate_conditions(spec)
+    evaluation = None
+    if any(source == "evaluation" for *_, source in conditions):
+        path = run_dir / "eval_panda.csv"
+        if not path.exists():
+            return False, f"waits for the Panda evaluation of the proof run {proof.id}"
+        evaluation = pd.read_csv(path)
     metrics = pd.read_csv(run_dir / "metrics.csv")
     window = int(spec.get("window", 10))
     failed = []
-    for column, kind, value in gate_conditions(spec):
-        if column not in metrics:
-            failed.append(f"no column {column}")
+    for column, kind, value, source in conditions:
+        table = metrics if source == "training" else evaluation
+        where = (f"last {window} iterations" if source == "training"
+                 else f"{len(evaluation)} evaluation episodes")
+        if column not in table:
+            failed.append(f"no column {column} ({source})")
             continue
-        tail = metrics[column].tail(window)  # the last `window` iterations, each with a value
-        if len(tail) < window or not np.isfinite(tail).all():
-            failed.append(f"{column} has {int(np.isfinite(tail).sum())} values in the last "
-                          f"{window} iterations")
+        # training: the last `window` iterations, each with a value; evaluation: every episode
+        tail = table[column].tail(window) if source == "training" else table[column]
+        if (source == "training" and len(tail) < window) or len(tail) == 0 \
+                or not np.isfinite(tail).all():
+            failed.append(f"{column} has {int(np.isfinite(tail).sum())} values in the {where}")
             continue
         level = float(tail.mean())
         ok = level >= value if kind == "at_least" else level < value
         if not ok:
-            failed.append(f"{column} {level:.3f} {'<' if kind == 'at_least' else '>='} {value:g}")
+            failed.append(f"{column} {level:.3f} {'<' if kind == 'at_least' else '>='} {value:g} "
+                          f"({where})")
     if not failed:
         return True, ""
-    return False, (f"the proof run {proof.id} reached {'; '.join(failed)} (last {window} "
-                   "iterations): find out why before spending the other runs")
+    return False, (f"the proof run {proof.id} reached {'; '.join(failed)}: find out why before "
+                   "spending the other runs")
 
 
 def eval_items(plan: Plan, run: Item) -> list[Item]:
