@@ -50,9 +50,10 @@ def build(task: str, space: str, loop: str):
     return env
 
 
-def time_env(env, actions) -> float:
+def time_env(env, actions, warmup: int = 10) -> float:
+    """Env steps/s over ``actions`` (resetting at episode ends), after ``warmup`` steps."""
     env.reset()
-    for a in actions[:10]:  # warm-up (compilation, renderer start-up)
+    for a in actions[:warmup]:  # warm-up (compilation, renderer start-up)
         if env.step(a).last():
             env.reset()
     t0 = time.perf_counter()

@@ -15,7 +15,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -26,6 +25,9 @@ import pandas as pd
 from vicesbook.experiments.provenance import write_stamped_csv
 from vicesbook.tasks import make
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_task_loop import time_env  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 OURS = [("door", {}, False, "Door"), ("wiping", {"observation": "lowdim"}, False, "Wipe"),
         ("wiping", {"observation": "image"}, True, "Wipe")]
@@ -33,17 +35,9 @@ OURS = [("door", {}, False, "Door"), ("wiping", {"observation": "lowdim"}, False
 
 def our_rate(task: str, options: dict, steps: int, action_space: str = "vices") -> float:
     env = make(task, "panda", action_space, seed=0, **options)
-    env.reset()
     rng = np.random.default_rng(0)
     actions = 0.3 * rng.uniform(-1, 1, size=(steps, env.action_spec().shape[0]))
-    for a in actions[:20]:  # warm-up (renderer start-up)
-        if env.step(a).last():
-            env.reset()
-    t0 = time.perf_counter()
-    for a in actions:
-        if env.step(a).last():
-            env.reset()
-    return steps / (time.perf_counter() - t0)
+    return time_env(env, actions, warmup=20)
 
 
 def robosuite_rates(python: Path, steps: int) -> list[dict]:
