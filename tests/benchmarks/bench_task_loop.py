@@ -101,7 +101,8 @@ def main() -> None:
             print(f"{task:15s} {space:16s} compiled {med['compiled']:6.0f}  reference "
                   f"{med['reference']:6.0f}  numpy {med['numpy']:6.0f}  raw {med['raw']:6.0f}  "
                   f"compiled/reference {med['compiled'] / med['reference']:.2f}x  cost over raw "
-                  f"{med['raw'] / med['compiled']:.2f}x (reference {med['raw'] / med['reference']:.2f}x)",
+                  f"{med['raw'] / med['compiled']:.2f}x (reference "
+                  f"{med['raw'] / med['reference']:.2f}x)",
                   flush=True)
     table = pd.DataFrame(rows)
     write_stamped_csv(table, args.out, robot="panda", steps=args.steps)

@@ -385,8 +385,9 @@ class ControlledTask(composer.Task):
         return {}
 
     def _period_meters(self) -> list:
-        """Extra :class:`ContactForceMeter` s the compiled period measures at every substep (their
-        forces are ``record.force[1:]``), for tasks with per-substep logic (see ``_after_period``)."""
+        """Extra :class:`ContactForceMeter` s the compiled period measures at every substep
+        (their forces are ``record.force[1:]``), for tasks with per-substep logic (see
+        ``_after_period``)."""
         return []
 
     def _period_geoms(self) -> list[int]:
