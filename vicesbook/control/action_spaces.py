@@ -117,6 +117,9 @@ def _check_config(cls, overrides: dict):
 def _row(x, n: int) -> np.ndarray:
     """``x`` (a scalar or an (n,) array) as a contiguous float (n,) row, for the compiled
     schedules (numpy broadcasts a scalar gain by itself)."""
+    if (type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64
+            and x.flags.c_contiguous):
+        return x  # the usual case, at no cost
     return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
 
 
