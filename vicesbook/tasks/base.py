@@ -627,6 +627,10 @@ class ControlledTask(composer.Task):
 class ControlledEnvironment(composer.Environment):
     """A composer environment whose physics substep is the controller's split ``mj_step``.
 
+    Where it can (:attr:`uses_compiled_period`), the whole control step runs as one compiled call
+    at composer's first substep (:meth:`ControlledTask.control_period`), the other substeps only
+    count; elsewhere each substep is :meth:`ControlledTask.control_substep`, the reference.
+
     Divergence raises ``PhysicsError`` inside the substep; with
     ``raise_exception_on_physics_error=False`` (the default here) composer ends the episode with
     discount 0, ``task.meters.diverged`` records it, and :meth:`step` replaces composer's reward 0
