@@ -287,3 +287,16 @@ def test_scalar_gains_in_set_goal_work_on_both_backends(space):
             s.set_goal(state.ee_pos_world + 0.02, state.ee_quat_world, 80.0, 0.8)
     for name in ("_kp", "_kd"):
         np.testing.assert_allclose(getattr(spaces[1], name), getattr(spaces[0], name), rtol=1e-13)
+
+
+def test_a_free_space_controller_steps_with_the_compiled_period_by_default():
+    fast = free_space_controller("panda", "vices")
+    ref = free_space_controller("panda", "vices")
+    ref.use_compiled_period = False
+    a = np.random.default_rng(2).uniform(-1, 1, fast.space.dim)
+    assert fast.step(a) and ref.step(a)
+    assert fast._last_period is not None and ref._last_period is None  # the paths taken
+    np.testing.assert_allclose(fast.last_torque, ref.last_torque, atol=1e-9)
+    np.testing.assert_allclose(fast.last_state.ee_pos_world, ref.last_state.ee_pos_world,
+                               atol=1e-12)
+    assert np.abs(fast._data.qpos - ref._data.qpos).max() < 1e-12

@@ -3,8 +3,9 @@
 
     python tests/benchmarks/bench_action_spaces.py [--steps 400] [--repeats 5] [--profile paper]
 
-Prints env steps/s and the ratio to raw physics for both backends (``numpy`` reference laws,
-``compiled`` numba end-effector law), measured interleaved in one run; writes
+Prints env steps/s and the ratio to raw physics for both backends (``numpy``: the reference laws
+in the Python loop of ``ArmController.substep``; ``compiled``: each control step as one compiled
+call, ``vicesbook.control.fused``), measured interleaved in one run; writes
 data/benchmarks/action_spaces.csv with the config and code version. Target for ``vices``:
 >= 560 env steps/s (8x robosuite's measured 70).
 """

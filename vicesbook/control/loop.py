@@ -70,6 +70,9 @@ class ArmController:
                                            profile=self.profile, backend=backend, **options)
         self._last_state: RobotState | None = None
         self._last_period = None  # a CompiledPeriod whose last substep is the latest
+        self._period = False  # the compiled period of substeps(), built on first use
+        # substeps() runs as one compiled call where it can; False: the Python loop of substep()
+        self.use_compiled_period = True
         self.last_torque = np.zeros(len(arm.actuators))
 
     @property
@@ -126,12 +129,29 @@ class ArmController:
         """Run one control period: ``plan(state)`` at the first substep, then the 500 Hz loop.
 
         ``plan`` sets the action space's targets, e.g. ``space.plan(action, state)`` or an
-        absolute ``space.set_goal(...)``. Returns False when the physics diverged.
+        absolute ``space.set_goal(...)``. Returns False when the physics diverged. Runs as one
+        compiled call (:mod:`vicesbook.control.fused`) where it can, with the torques and states
+        of the Python loop of :meth:`substep` to 1e-9; ``use_compiled_period = False`` or
+        ``backend="numpy"`` keeps that loop, to step through.
         """
         warnings_before = self.divergence_warnings()
-        for k in range(self.n_substeps):
-            self.substep(k, plan)
+        period = self._free_period()
+        if period is not None and period.has_headroom():  # one compiled call, same physics
+            period.run(plan)
+        else:
+            for k in range(self.n_substeps):
+                self.substep(k, plan)
         return self.divergence_warnings() == warnings_before and self.state_is_finite()
+
+    def _free_period(self):
+        """The compiled period (no meters) that :meth:`substeps` uses, built on first use; None
+        for the reference loop (``use_compiled_period = False``, ``backend="numpy"``, a subclass
+        that redefines ``substep``)."""
+        if not self.use_compiled_period:
+            return None
+        if self._period is False:
+            self._period = self.compiled_period()
+        return self._period
 
     def substep(self, k: int, plan: Callable[[RobotState], None] | None = None) -> RobotState:
         """One 2 ms physics step: ``mj_step1 -> [plan at k = 0] -> torque -> mj_step2``.
