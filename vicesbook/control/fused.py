@@ -51,12 +51,12 @@ LAW_CODES = {"joint_torque": 0, "joint_velocity": 1, "joint_position": 2, "joint
 
 
 # --- raw memory layout of mjData and mjContact, from MuJoCo's introspection --------------------
-def _ctype(decl, structs_by_name):
+def _ctype(decl):
     from mujoco.introspect import ast_nodes
     if isinstance(decl, ast_nodes.PointerType):
         return ctypes.c_void_p
     if isinstance(decl, ast_nodes.ArrayType):
-        inner = _ctype(decl.inner_type, structs_by_name)
+        inner = _ctype(decl.inner_type)
         for extent in reversed(decl.extents):
             inner = inner * int(extent)
         return inner
@@ -75,7 +75,7 @@ def _layout(struct: str, first: str | None = None):
     fields = structs.STRUCTS[struct].fields
     names = [f.name for f in fields]
     start = 0 if first is None else names.index(first)
-    members = [(f.name, _ctype(f.type, structs.STRUCTS)) for f in fields[start:]]
+    members = [(f.name, _ctype(f.type)) for f in fields[start:]]
     return type(f"_{struct}_from_{first}", (ctypes.Structure,), {"_fields_": members})
 
 
