@@ -83,6 +83,7 @@ from vicesbook.control.operational import orientation_error
 from vicesbook.robots.tools import pad_solref
 from vicesbook.tasks.base import (PAYLOAD, START_NOISE, ContactForceMeter, ControlledTask,
                                   joint_observables)
+from vicesbook.tasks.rendering import update_scene_culled
 
 N_ELEMENTS = 30
 ELEMENT_RADIUS = 0.015  # m
@@ -255,6 +256,9 @@ class SurfaceWiping(ControlledTask):
                 xyaxes=[s, -c, 0, c, s, 0.01], fovy=45)
 
     DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
+    # leave the geoms outside the camera's view out of its scene: the same image, bit for bit,
+    # the Panda's in 0.6 of the time (vicesbook.tasks.rendering); False renders every geom
+    cull_outside_view = True
 
     def environment_geoms(self) -> list:
         return [self.table.top]
@@ -382,16 +386,25 @@ class SurfaceWiping(ControlledTask):
     def _should_terminate(self, physics) -> bool:
         return bool(self._collision_now or self.wiped.all())
 
+    def _update_scene(self, renderer, physics, camera_id: int, option) -> None:
+        if self.cull_outside_view:
+            update_scene_culled(renderer, physics.model.ptr, physics.data.ptr, camera_id, option,
+                                aspect=renderer.width / renderer.height)
+        else:
+            renderer.update_scene(physics.data.ptr, camera=camera_id, scene_option=option)
+
     def render_agent_image(self, physics) -> np.ndarray:
         """The agent's 48x48 RGB view (cheap settings: collision geoms only, no shadows,
-        reflections or skybox; MuJoCo's own renderer, ~20 % faster than dm_control's here)."""
+        reflections or skybox; MuJoCo's own renderer, ~20 % faster than dm_control's here;
+        the geoms outside the view culled, see :mod:`vicesbook.tasks.rendering`)."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(physics.model.ptr, IMAGE_SIZE, IMAGE_SIZE)
             self._scene_option = mujoco.MjvOption()
             self._scene_option.geomgroup[:] = 0
             self._scene_option.geomgroup[0] = 1
         r = self._renderer
-        r.update_scene(physics.data.ptr, camera=self._camera_id, scene_option=self._scene_option)
+        # the geoms outside the view left out: the same image, faster
+        self._update_scene(r, physics, self._camera_id, self._scene_option)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
             r.scene.flags[flag] = 0
@@ -421,8 +434,7 @@ class SurfaceWiping(ControlledTask):
             model.geom_rgba[top_id] = REAL_TABLE_RGBA
             model.geom_rgba[element_ids, :3] = REAL_STAIN_RGB
             r = self._real_renderer
-            r.update_scene(physics.data.ptr, camera=self._real_camera_id,
-                           scene_option=self._real_option)
+            self._update_scene(r, physics, self._real_camera_id, self._real_option)
             # the meshes instead of the collision geoms; no shadows (they cost 7 x the render)
             for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
                 r.scene.flags[flag] = 0

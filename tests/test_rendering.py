@@ -1,0 +1,155 @@
+"""View-frustum culling (vicesbook.tasks.rendering): the culled render is the full render."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from vicesbook.tasks import make
+from vicesbook.tasks.rendering import (CULL_GROUP, camera_frustum, outside_frustum,
+                                       update_scene_culled)
+from vicesbook.tasks.wiping import IMAGE_SIZE, scripted_policy
+
+def _full(task, render, physics):
+    """``render(physics)`` with every geom in the scene: what the agent saw before culling."""
+    task.cull_outside_view = False
+    try:
+        return render(physics).copy()
+    finally:
+        task.cull_outside_view = True
+
+
+@pytest.mark.parametrize("space", ["joint_torque", "vices"])
+def test_the_culled_agent_image_is_the_full_render_bit_for_bit(space):
+    """Whole episodes of the wiping task: random joint torques (the arm flails, seen and unseen)
+    and the scripted pressing solution (the pad sweeps the stain in view)."""
+    env = make("wiping", "panda", space, seed=4, observation="image")
+    task, rng = env.task, np.random.default_rng(0)
+    model = env.physics.model.ptr
+    link1 = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "panda/link1_collision")
+    steps, culled_link1, pad_in_view, culled_any = 0, 0, 0, set()
+    for _ in range(40):  # random torques end episodes early (collisions, joint limits)
+        if steps >= 100:
+            break
+        ts, length = env.reset(), 0
+        while not ts.last() and length < 60:
+            length += 1
+            full = _full(task, task.render_agent_image, env.physics)
+            np.testing.assert_array_equal(ts.observation["image"], full)
+            np.testing.assert_array_equal(task.render_agent_image(env.physics), full)
+            culled = update_scene_culled(task._renderer, model, env.physics.data.ptr,
+                                         task._camera_id, task._scene_option, 1.0)
+            culled_any.update(culled.tolist())
+            culled_link1 += int(link1 in culled)
+            pad_in_view += int(task._pad_id not in culled)
+            steps += 1
+            a = (scripted_policy(env, press_depth=0.02) if space == "vices"
+                 else rng.uniform(-1, 1, env.action_spec().shape))
+            ts = env.step(a)
+    assert steps >= 100
+    # the base link (12,516 triangles) is out of view throughout; the pressing pad in view
+    assert culled_link1 == steps
+    if space == "vices":
+        assert pad_in_view == steps
+    assert model.geom_group[link1] == 0  # moved back after every scene update
+    assert len(culled_any) >= 2
+
+
+def test_the_culled_real_proxy_image_is_the_full_render_bit_for_bit():
+    """The sim-to-real proxy's camera (moved, turned, visual meshes) culls as exactly."""
+    env = make("wiping", "panda", "vices", seed=5, observation="image",
+               image_pipeline="real_proxy")
+    task = env.task
+    env.reset()
+    for _ in range(25):
+        task._camera_rng = np.random.default_rng(1)  # the same pixel noise for both renders
+        full = _full(task, task.render_real_image, env.physics)
+        task._camera_rng = np.random.default_rng(1)
+        np.testing.assert_array_equal(task.render_real_image(env.physics), full)
+        env.step(scripted_policy(env, press_depth=0.02))
+
+
+def _box_scene(half):
+    xml = f"""<mujoco><visual><quality offsamples="0"/></visual><worldbody>
+      <light pos="0 0 3" dir="0 0 -1"/>
+      <camera name="cam" pos="0 0 1" xyaxes="1 0 0 0 1 0" fovy="45"/>
+      <body name="box" mocap="true"><geom type="box" size="{half} {half} {half}" rgba="1 0 0 1"/>
+      </body></worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    return model, mujoco.MjData(model)
+
+
+@pytest.mark.parametrize("width,height", [(48, 48), (64, 32)])
+def test_a_box_is_culled_exactly_when_it_cannot_reach_the_image(width, height):
+    """A cube 0.6 m below a downward camera (fovy 45), moved out along x and y: where it is
+    culled the full render is the empty view; with its corner inside it is kept, and seen."""
+    half = 0.05
+    model, data = _box_scene(half)
+    renderer = mujoco.Renderer(model, height, width)
+    option = mujoco.MjvOption()
+    aspect = width / height
+    depth = 0.6
+    data.mocap_pos[0] = [0, 0, 5.0]  # behind the camera: the empty view
+    mujoco.mj_forward(model, data)
+    renderer.update_scene(data, camera=0, scene_option=option)
+    empty = renderer.render().copy()
+    slope_y = np.tan(np.deg2rad(22.5))  # MuJoCo's fovy is the vertical field of view
+    for axis, slope in ((0, slope_y * aspect), (1, slope_y)):
+        # the cube's corner nearest the side plane x = s z (z the depth) lies h (1 + s) beyond
+        # its centre, in x at constant depth: x_centre = s depth + gap h (1 + s)
+        for gap, expect_culled in ((1.03, True), (0.97, False), (0.3, False)):
+            pos = np.zeros(3)
+            pos[2] = 1.0 - depth
+            pos[axis] = slope * depth + gap * half * (1 + slope)
+            data.mocap_pos[0] = pos
+            mujoco.mj_forward(model, data)
+            culled = update_scene_culled(renderer, model, data, 0, option, aspect, margin=0.0)
+            seen = bool((renderer.render() != empty).any())
+            renderer.update_scene(data, camera=0, scene_option=option)
+            assert (culled.size == 1) == expect_culled, (axis, gap)
+            if expect_culled:
+                np.testing.assert_array_equal(renderer.render(), empty)
+            if gap == 0.3:  # the centre out of view, an edge of the cube in it
+                assert seen
+    # in front of the near plane (behind the camera) is out too
+    data.mocap_pos[0] = [0, 0, 1.0 + half + 0.01]
+    mujoco.mj_forward(model, data)
+    assert update_scene_culled(renderer, model, data, 0, option, aspect, margin=0.0).size == 1
+    renderer.close()
+
+
+def test_the_frustum_is_the_camera_fovy():
+    model, data = _box_scene(0.05)
+    mujoco.mj_forward(model, data)
+    renderer = mujoco.Renderer(model, IMAGE_SIZE, IMAGE_SIZE)
+    renderer.update_scene(data, camera=0)
+    frustum = camera_frustum(renderer.scene, 1.0)
+    pos, forward, up, slopes, near = frustum
+    np.testing.assert_allclose(pos, [0, 0, 1])
+    np.testing.assert_allclose(forward, [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(up, [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(slopes, np.tan(np.deg2rad(22.5)) * np.array([-1, 1, -1, 1]),
+                               rtol=1e-6)
+    # 1 m below the camera the view spans +-0.414 m: a 2 cm cube at 0.45 m is out, and so is one
+    # behind the camera; at 0.4285 m one is out (its corner 0.14 mm beyond the plane), but turned
+    # by 45 degrees about the view axis its corner reaches in
+    eye = np.repeat(np.eye(3)[None], 4, axis=0)
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    eye[3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    centers = np.array([[0, 0, 0.0], [0.45, 0, 0.0], [0, 0, 2.0], [0.4285, 0, 0.0]])
+    out = outside_frustum(centers, eye, np.full((4, 3), 0.01), frustum)
+    assert out.tolist() == [False, True, True, False]
+    assert outside_frustum(centers[3:], eye[:1], np.full((1, 3), 0.01), frustum).tolist() == [True]
+    renderer.close()
+
+
+def test_an_option_that_shows_the_cull_group_is_refused():
+    model, data = _box_scene(0.05)
+    mujoco.mj_forward(model, data)
+    renderer = mujoco.Renderer(model, 16, 16)
+    option = mujoco.MjvOption()
+    option.geomgroup[CULL_GROUP] = 1
+    with pytest.raises(ValueError, match=f"geom group {CULL_GROUP}"):
+        update_scene_culled(renderer, model, data, 0, option, 1.0)
+    renderer.close()
