@@ -462,3 +462,41 @@ def test_the_bfloat16_encoder_agrees_with_float32_to_its_precision():
     assert 0 < (fa - fb).abs().max() < 0.02 * scale
     with pytest.raises(ValueError, match="cnn_precision 'half'.*float32, bfloat16"):
         PPOConfig(cnn_precision="half")
+
+
+_GRADIENT_STEPS = """
+import sys, torch
+from torch import nn
+from vicesbook.rl.ppo import Agent, keep_freed_memory
+applied = keep_freed_memory() if sys.argv[1] == "keep" else None
+torch.set_num_threads(1)
+torch.manual_seed(0)
+agent = Agent(13, 7, (64, 64), -0.5, (48, 48, 3))
+opt = torch.optim.Adam(agent.parameters(), lr=3e-4, eps=1e-5)
+gen = torch.Generator().manual_seed(0)
+for _ in range(3):
+    img = torch.randint(0, 256, (375, 48, 48, 3), dtype=torch.uint8, generator=gen)
+    mean, _, value = agent(torch.randn(375, 13, generator=gen), img)
+    opt.zero_grad()
+    (mean.pow(2).mean() + value.pow(2).mean()).backward()
+    nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+    opt.step()
+print(applied, torch.cat([p.detach().flatten() for p in agent.parameters()]).double().sum().item(),
+      float(agent.encoder.conv[0].weight.detach().double().pow(2).sum()))
+"""
+
+
+def test_keeping_freed_memory_leaves_the_gradient_steps_bit_for_bit_the_same():
+    """glibc's malloc thresholds change where tensors live, not what is computed: three CNN
+    gradient steps on 375 images (activations of 10-23 MB), each setting in a fresh process."""
+    import platform
+    import subprocess
+    import sys
+    out = {}
+    for mode in ("default", "keep"):
+        run = subprocess.run([sys.executable, "-c", _GRADIENT_STEPS, mode], check=True,
+                             capture_output=True, text=True)
+        out[mode] = run.stdout.split()
+    glibc = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    assert out["keep"][0] == str(glibc) and out["default"][0] == "None"
+    assert out["keep"][1:] == out["default"][1:]  # printed with full repr: bitwise equal

@@ -1,29 +1,72 @@
-"""The image encoder's cost in float32 and bfloat16 (CPU autocast), side by side in one run.
+"""The image encoder's cost in float32 and bfloat16 (CPU autocast), with glibc's default malloc
+settings and with ``keep_freed_memory``, side by side in one run.
 
     python tests/benchmarks/bench_cnn.py [--repeats 3] [--steps 10]
 
 Times, for the wiping agent (48x48x3 images, 13 low-dimensional inputs, 7 actions), one PPO
 gradient step on a minibatch of 375 samples (the campaign's 6,000-sample batch in 16
 minibatches: forward, backward, gradient clipping, Adam) and one rollout forward of 4
-observations, interleaving the precisions over the repeats. Prints the medians and the
-ratio and writes data/benchmarks/cnn.csv with the code version. bfloat16 needs a CPU with
-AMX or AVX512-BF16 to be fast; elsewhere it may be slower than float32.
+observations. malloc settings are process-wide, so every (precision, malloc) configuration runs
+in a fresh process, in turns over the repeats; each also reports a checksum of its parameters
+after the steps (the same for both malloc settings: the arithmetic is the same). Prints the
+medians and the ratios and writes data/benchmarks/cnn.csv with the code version. bfloat16 needs
+a CPU with AMX or AVX512-BF16 to be fast; elsewhere it may be slower than float32.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pandas as pd
-import torch
-from torch import nn
-
-from vicesbook.experiments.provenance import write_stamped_csv
-from vicesbook.rl.ppo import CNN_PRECISIONS, Agent
 
 ROOT = Path(__file__).resolve().parents[2]
+MALLOC = ("default", "keep_freed_memory")
+
+
+def measure(precision: str, malloc: str, steps: int, minibatch: int) -> dict:
+    """One configuration, in this process."""
+    import torch
+    from torch import nn
+
+    from vicesbook.rl.ppo import Agent, keep_freed_memory
+
+    if malloc == "keep_freed_memory" and not keep_freed_memory():
+        raise SystemExit("keep_freed_memory needs glibc")
+    torch.set_num_threads(1)
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.randn(minibatch, 13, generator=gen)
+    img = torch.randint(0, 256, (minibatch, 48, 48, 3), dtype=torch.uint8, generator=gen)
+    torch.manual_seed(0)
+    agent = Agent(13, 7, (64, 64), -0.5, (48, 48, 3), precision)
+    opt = torch.optim.Adam(agent.parameters(), lr=3e-4, eps=1e-5)
+
+    def gradient_step():
+        mean, _, value = agent(obs, img)
+        loss = mean.pow(2).mean() + value.pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+        opt.step()
+
+    for _ in range(2):  # warm-up (oneDNN picks its kernels)
+        gradient_step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        gradient_step()
+    step_ms = (time.perf_counter() - t0) / steps * 1e3
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        for _ in range(10 * steps):
+            agent(obs[:4], img[:4])
+        act_ms = (time.perf_counter() - t0) / (10 * steps) * 1e3
+        checksum = float(sum(p.double().sum() for p in agent.parameters()))
+    return {"precision": precision, "malloc": malloc, "gradient_step_ms": step_ms,
+            "rollout_forward_ms": act_ms, "parameter_checksum": checksum}
 
 
 def main() -> None:
@@ -32,49 +75,38 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--minibatch", type=int, default=375)
     parser.add_argument("--out", default=str(ROOT / "data/benchmarks/cnn.csv"))
+    parser.add_argument("--one", nargs=2, metavar=("PRECISION", "MALLOC"),
+                        help=argparse.SUPPRESS)  # a child process: one configuration
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    gen = torch.Generator().manual_seed(0)
-    obs = torch.randn(args.minibatch, 13, generator=gen)
-    img = torch.randint(0, 256, (args.minibatch, 48, 48, 3), dtype=torch.uint8, generator=gen)
-    agents = {}
-    for precision in CNN_PRECISIONS:
-        torch.manual_seed(0)
-        agent = Agent(13, 7, (64, 64), -0.5, (48, 48, 3), precision)
-        agents[precision] = (agent, torch.optim.Adam(agent.parameters(), lr=3e-4, eps=1e-5))
-
-    def gradient_step(agent, opt):
-        mean, _, value = agent(obs, img)
-        loss = mean.pow(2).mean() + value.pow(2).mean()
-        opt.zero_grad()
-        loss.backward()
-        nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
-        opt.step()
+    if args.one:
+        print(json.dumps(measure(*args.one, args.steps, args.minibatch)))
+        return
+    from vicesbook.experiments.provenance import write_stamped_csv
+    from vicesbook.rl.ppo import CNN_PRECISIONS
 
     rows = []
     for r in range(args.repeats):
-        for precision, (agent, opt) in agents.items():
-            gradient_step(agent, opt)  # warm-up (oneDNN picks its kernels)
-            t0 = time.perf_counter()
-            for _ in range(args.steps):
-                gradient_step(agent, opt)
-            step_ms = (time.perf_counter() - t0) / args.steps * 1e3
-            with torch.no_grad():
-                t0 = time.perf_counter()
-                for _ in range(10 * args.steps):
-                    agent(obs[:4], img[:4])
-                act_ms = (time.perf_counter() - t0) / (10 * args.steps) * 1e3
-            rows.append({"precision": precision, "repeat": r, "gradient_step_ms": step_ms,
-                         "rollout_forward_ms": act_ms})
+        for precision in CNN_PRECISIONS:
+            for malloc in MALLOC:
+                out = subprocess.run(
+                    [sys.executable, __file__, "--one", precision, malloc, "--steps",
+                     str(args.steps), "--minibatch", str(args.minibatch)],
+                    check=True, capture_output=True, text=True, cwd=ROOT)
+                rows.append({"repeat": r, **json.loads(out.stdout.strip().splitlines()[-1])})
     table = pd.DataFrame(rows)
-    print(table.to_string(index=False, float_format=lambda x: f"{x:.2f}"))
-    med = table.groupby("precision").median(numeric_only=True)
-    ratio = med.loc["float32"] / med.loc["bfloat16"]
-    print(f"\nmedian gradient step ({args.minibatch} samples): float32 "
-          f"{med.loc['float32', 'gradient_step_ms']:.0f} ms, bfloat16 "
-          f"{med.loc['bfloat16', 'gradient_step_ms']:.0f} ms ({ratio['gradient_step_ms']:.2f}x); "
-          f"rollout forward (4 images) {ratio['rollout_forward_ms']:.2f}x")
-    write_stamped_csv(table, args.out, minibatch=args.minibatch)
+    print(table.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
+    for precision in CNN_PRECISIONS:
+        sums = table[table.precision == precision].parameter_checksum.unique()
+        if len(sums) != 1:
+            raise AssertionError(f"{precision}: the malloc setting changed the results: {sums}")
+    med = table.groupby(["precision", "malloc"]).median(numeric_only=True)
+    step = med["gradient_step_ms"]
+    base = step.loc[("float32", "default")]
+    print(f"\nmedian gradient step ({args.minibatch} samples), ms:")
+    for (precision, malloc), ms in step.items():
+        print(f"  {precision:9s} {malloc:18s} {ms:6.1f}  ({base / ms:.2f}x float32 default)")
+    print("parameters after the steps: the same with both malloc settings")
+    write_stamped_csv(table, args.out, minibatch=args.minibatch, steps=args.steps)
 
 
 if __name__ == "__main__":

@@ -25,8 +25,11 @@ as ~0.665). With ``rollout_steps < episode_steps`` no episode is logged (NaN sta
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
 import math
+import platform
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -37,6 +40,31 @@ from torch import nn
 
 
 CNN_PRECISIONS = ("float32", "bfloat16")
+
+# glibc malloc settings for the image encoder's updates (see keep_freed_memory): serve blocks
+# up to 32 MiB (glibc's maximum) from the heap, and return freed heap memory to the system only
+# above 1 GiB of it.
+MALLOC_MMAP_THRESHOLD = 32 * 1024 * 1024
+MALLOC_TRIM_THRESHOLD = 1024 * 1024 * 1024
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameter numbers (malloc.h)
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc keep the memory of freed tensors for the next ones (process-wide; True if
+    applied, False where the C library is not glibc).
+
+    A CNN gradient step allocates and frees activations of 10-23 MB. glibc serves such blocks with
+    fresh ``mmap``s and gives freed memory back to the system, so every step page-faults its
+    activations in again. With the two thresholds raised, the memory stays in the process: the
+    wiping encoder's float32 gradient step (375 images) takes 12-15 % less time
+    (``tests/benchmarks/bench_cnn.py``), with the same arithmetic and the same results, bit for bit
+    (``tests/test_ppo.py``). The process keeps its peak memory (a few hundred MB) until it ends.
+    """
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD)
+                and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD))
 
 
 @dataclass(frozen=True)
@@ -314,6 +342,8 @@ class PPO:
     def __init__(self, config: PPOConfig, vec_env, episode_steps: int) -> None:
         self.config, self.env = config, vec_env
         torch.manual_seed(config.seed)
+        if vec_env.image_shape:  # large activations: keep their memory between steps
+            keep_freed_memory()
         self.agent = Agent(vec_env.obs_dim, vec_env.act_dim, config.hidden, config.init_log_std,
                            vec_env.image_shape, config.cnn_precision)
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=config.lr, eps=1e-5)
