@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
 import mujoco
 import numpy as np
 import pytest
 
 from vicesbook.tasks import make
-from vicesbook.tasks.rendering import (CULL_GROUP, camera_frustum, outside_frustum,
-                                       update_scene_culled)
+from vicesbook.tasks.rendering import (AGENT_RENDER_ENV, CULL_GROUP, agent_render_environment,
+                                       camera_frustum, outside_frustum, update_scene_culled)
 from vicesbook.tasks.wiping import IMAGE_SIZE, scripted_policy
 
 def _full(task, render, physics):
@@ -153,3 +155,52 @@ def test_an_option_that_shows_the_cull_group_is_refused():
     with pytest.raises(ValueError, match=f"geom group {CULL_GROUP}"):
         update_scene_culled(renderer, model, data, 0, option, 1.0)
     renderer.close()
+
+
+_RENDER_FRAMES = """
+import hashlib, os
+from vicesbook.tasks import make
+from vicesbook.tasks.wiping import scripted_policy
+from vicesbook.rl.workers import parent_holds_render_state
+env = make("wiping", "panda", "vices", seed=2, observation="image")
+ts, digest = env.reset(), hashlib.sha256()
+for _ in range(30):
+    digest.update(ts.observation["image"].tobytes())
+    ts = env.step(scripted_policy(env, press_depth=0.02))
+print(digest.hexdigest(), parent_holds_render_state())
+"""
+
+
+def test_rasterising_in_the_rendering_thread_gives_the_same_images():
+    """LP_NUM_THREADS=0 (agent_render_environment) against llvmpipe's 2 rasteriser threads: the
+    same 30 frames of a pressing episode, bit for bit; and no driver threads are left behind."""
+    import subprocess
+    import sys
+    out = {}
+    for threads in ("0", "2"):
+        env = {**os.environ, "LP_NUM_THREADS": threads, "MUJOCO_GL": "egl"}
+        run = subprocess.run([sys.executable, "-c", _RENDER_FRAMES], env=env, check=True,
+                             capture_output=True, text=True)
+        out[threads] = run.stdout.split()
+    assert out["0"][0] == out["2"][0]
+    assert out["0"][1] == "False" and out["2"][1] == "True"  # llvmpipe threads only with 2
+
+
+def test_the_agent_render_environment_keeps_what_the_user_set():
+    assert agent_render_environment({"A": "1"}) == {"A": "1", **AGENT_RENDER_ENV}
+    assert agent_render_environment({"LP_NUM_THREADS": "3"})["LP_NUM_THREADS"] == "3"
+    assert AGENT_RENDER_ENV == {"LP_NUM_THREADS": "0"}
+
+
+def test_campaign_items_start_with_the_agent_render_environment(tmp_path, monkeypatch):
+    import sys
+    import time
+
+    from vicesbook.experiments.campaign import _run_subprocess
+    cmd = [sys.executable, "-c", "import os; print('LP=' + os.environ['LP_NUM_THREADS'])"]
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    code, _ = _run_subprocess(cmd, str(tmp_path / "a.log"), time.time() + 60)
+    assert code == 0 and "LP=0" in (tmp_path / "a.log").read_text()
+    monkeypatch.setenv("LP_NUM_THREADS", "3")
+    _run_subprocess(cmd, str(tmp_path / "b.log"), time.time() + 60)
+    assert "LP=3" in (tmp_path / "b.log").read_text()

@@ -564,12 +564,14 @@ def _die_with_parent() -> None:
 def _run_subprocess(cmd: list[str], log: str, kill_at: float) -> tuple[int, str]:
     """Run ``cmd`` (its output appended to ``log``); SIGTERM at ``kill_at`` as a last resort
     (trainings stop themselves before their deadline). Returns (exit code, last stderr line)."""
+    from vicesbook.tasks.rendering import agent_render_environment
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as out:
         out.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")
         out.flush()
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, text=True,
-                                env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+                                env={**agent_render_environment(),
+                                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
                                 preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         try:
             _, err = proc.communicate(timeout=max(1.0, kill_at - time.time()))

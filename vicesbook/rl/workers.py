@@ -158,6 +158,9 @@ class _Runner:
 def _worker(conn, spec: EnvSpec, indices: list[int]) -> None:
     import os
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from vicesbook.tasks.rendering import AGENT_RENDER_ENV
+    for key, value in AGENT_RENDER_ENV.items():  # before this process's first GL context
+        os.environ.setdefault(key, value)
     try:
         runner = _Runner(spec, indices)
         conn.send(("ok", describe(runner.envs[0])))

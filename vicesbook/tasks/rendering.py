@@ -15,15 +15,26 @@ is MuJoCo's own: the scene camera's ``frustum_*`` fields, with the half-width Mu
 derives from the viewport's aspect ratio. Planes and height fields (``geom_rbound`` = 0,
 unbounded) are never culled, nor is anything in an orthographic view. The test is compiled with
 numba (~30 us a frame, both scene updates included).
+
+``agent_render_environment``: Mesa's llvmpipe rasterises a frame in 64x64 tiles spread over
+``LP_NUM_THREADS`` threads (default: one per core). The agent's 48x48 frame is a single tile, so
+those threads only hand it back and forth; with both cores busy (the campaign's two runs, training
+workers), a wiping rollout gathers ~15 % more samples/s with the frame rasterised in the thread
+that renders (``LP_NUM_THREADS=0``), the images identical (``tests/test_rendering.py``). The
+processes that render agent images for training (rollout workers, campaign items) start with it;
+a value set by the user is kept. Mesa reads it when the process opens its first GL context.
 """
 
 from __future__ import annotations
+
+import os
 
 import mujoco
 import numpy as np
 
 from vicesbook.control.compiled import _njit
 
+AGENT_RENDER_ENV = {"LP_NUM_THREADS": "0"}  # see agent_render_environment
 CULL_GROUP = mujoco.mjNGROUP - 1  # where a culled geom is moved while the scene is built
 CULL_MARGIN = 0.01  # m: how far outside a plane a box must be
 
@@ -154,3 +165,12 @@ def update_scene_culled(renderer: mujoco.Renderer, model: mujoco.MjModel, data: 
         finally:
             model.geom_group[culled] = saved
     return culled
+
+
+def agent_render_environment(environ=None) -> dict:
+    """``environ`` (default ``os.environ``) with ``AGENT_RENDER_ENV`` added where unset: the
+    environment of a process that renders agent images (see the module note)."""
+    out = dict(os.environ if environ is None else environ)
+    for key, value in AGENT_RENDER_ENV.items():
+        out.setdefault(key, value)
+    return out
