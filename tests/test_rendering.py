@@ -72,12 +72,18 @@ def test_the_culled_real_proxy_image_is_the_full_render_bit_for_bit():
         env.step(scripted_policy(env, press_depth=0.02))
 
 
-def _box_scene(half):
-    xml = f"""<mujoco><visual><quality offsamples="0"/></visual><worldbody>
+def _box_scene(half, mesh=True):
+    """A camera 1 m above the origin looking down, and a mocap cube: a mesh (8 vertices) or a
+    box primitive."""
+    corners = " ".join(f"{x * half} {y * half} {z * half}"
+                       for x in (-1, 1) for y in (-1, 1) for z in (-1, 1))
+    geom = ('type="mesh" mesh="cube"' if mesh else f'type="box" size="{half} {half} {half}"')
+    xml = f"""<mujoco><visual><quality offsamples="0"/></visual>
+      <asset><mesh name="cube" vertex="{corners}"/></asset><worldbody>
       <light pos="0 0 3" dir="0 0 -1"/>
       <camera name="cam" pos="0 0 1" xyaxes="1 0 0 0 1 0" fovy="45"/>
-      <body name="box" mocap="true"><geom type="box" size="{half} {half} {half}" rgba="1 0 0 1"/>
-      </body></worldbody></mujoco>"""
+      <body name="box" mocap="true"><geom {geom} rgba="1 0 0 1"/></body>
+      </worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
     return model, mujoco.MjData(model)
 
@@ -118,6 +124,13 @@ def test_a_box_is_culled_exactly_when_it_cannot_reach_the_image(width, height):
     data.mocap_pos[0] = [0, 0, 1.0 + half + 0.01]
     mujoco.mj_forward(model, data)
     assert update_scene_culled(renderer, model, data, 0, option, aspect, margin=0.0).size == 1
+    renderer.close()
+    # primitives are never culled (clipping them costs next to nothing)
+    model, data = _box_scene(half, mesh=False)
+    data.mocap_pos[0] = [0, 0, 5.0]
+    mujoco.mj_forward(model, data)
+    renderer = mujoco.Renderer(model, height, width)
+    assert update_scene_culled(renderer, model, data, 0, option, aspect, margin=0.0).size == 0
     renderer.close()
 
 

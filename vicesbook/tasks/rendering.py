@@ -6,15 +6,17 @@ vertices. In the wiping task's top view the Panda's base link (``link1_collision
 triangles) is never in view and cost half of the 48x48 render (1.02 -> 0.55 ms a frame,
 ``tests/benchmarks/bench_render.py``).
 
-``update_scene_culled`` leaves out of the scene every geom whose bounding box (``geom_aabb``, in
+``update_scene_culled`` leaves out of the scene every mesh geom whose bounding box (``geom_aabb``, in
 the geom's frame, posed by ``geom_xpos`` / ``geom_xmat``) lies entirely outside one of the four
 side planes of the camera's frustum, or entirely in front of its near plane, by a margin. Such a
 geom cannot cover a pixel, so the rendered image is the same, bit for bit
 (``tests/test_rendering.py`` compares culled and full renders over whole episodes). The frustum
 is MuJoCo's own: the scene camera's ``frustum_*`` fields, with the half-width MuJoCo's renderer
 derives from the viewport's aspect ratio. Planes and height fields (``geom_rbound`` = 0,
-unbounded) are never culled, nor is anything in an orthographic view. The test is compiled with
-numba (~30 us a frame, both scene updates included).
+unbounded) are never culled, nor is anything in an orthographic view. Only meshes are culled: an
+off-screen primitive is clipped at next to no cost (culling the Sawyer's 9 off-screen primitive
+collision geoms saved nothing measurable and cost the second scene update). The test is compiled
+with numba (~30 us a frame, both scene updates included; ~15 us when nothing is culled).
 
 ``agent_render_environment``: Mesa's llvmpipe rasterises a frame in 64x64 tiles spread over
 ``LP_NUM_THREADS`` threads (default: one per core). The agent's 48x48 frame is a single tile, so
@@ -37,6 +39,7 @@ from vicesbook.control.compiled import _njit
 AGENT_RENDER_ENV = {"LP_NUM_THREADS": "0"}  # see agent_render_environment
 CULL_GROUP = mujoco.mjNGROUP - 1  # where a culled geom is moved while the scene is built
 CULL_MARGIN = 0.01  # m: how far outside a plane a box must be
+MESH = int(mujoco.mjtGeom.mjGEOM_MESH)  # only meshes are culled (see the module note)
 
 
 def camera_frustum(scene: mujoco.MjvScene, aspect: float):
@@ -96,15 +99,16 @@ def _outside_boxes(centers, axes, half_sizes, normals, offsets, margin, out):
 
 
 @_njit
-def _culled_geoms(xpos, xmat, aabb, rbound, group, shown, normals, offsets, margin, out):
-    """Fill ``out`` with the ids of the shown, bounded geoms whose posed bounding box lies outside
-    the frustum; returns their number."""
+def _culled_geoms(xpos, xmat, aabb, rbound, gtype, group, shown, normals, offsets, margin, out):
+    """Fill ``out`` with the ids of the shown meshes whose posed bounding box lies outside the
+    frustum; returns their number."""
     count = 0
     center = np.empty((1, 3))
     axes = np.empty((1, 3, 3))
     flag = np.empty(1, np.bool_)
     for g in range(xpos.shape[0]):
-        if rbound[g] <= 0.0 or group[g] < 0 or group[g] >= shown.shape[0] or not shown[group[g]]:
+        if gtype[g] != MESH or rbound[g] <= 0.0 or group[g] < 0 or group[g] >= shown.shape[0] \
+                or not shown[group[g]]:
             continue
         for a in range(3):
             for b in range(3):
@@ -155,7 +159,8 @@ def update_scene_culled(renderer: mujoco.Renderer, model: mujoco.MjModel, data: 
     normals, offsets = _planes(forward, up, slopes, pos, near)
     out = np.empty(model.ngeom, np.int64)
     count = _culled_geoms(data.geom_xpos, data.geom_xmat, model.geom_aabb, model.geom_rbound,
-                          model.geom_group, shown, normals, offsets, float(margin), out)
+                          model.geom_type, model.geom_group, shown, normals, offsets,
+                          float(margin), out)
     culled = out[:count]
     if count:
         saved = model.geom_group[culled].copy()
