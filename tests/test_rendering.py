@@ -217,3 +217,24 @@ def test_campaign_items_start_with_the_agent_render_environment(tmp_path, monkey
     monkeypatch.setenv("LP_NUM_THREADS", "3")
     _run_subprocess(cmd, str(tmp_path / "b.log"), time.time() + 60)
     assert "LP=3" in (tmp_path / "b.log").read_text()
+
+
+def test_a_reset_renders_the_agent_image_once(monkeypatch):
+    """The image observable declares its spec (48x48x3 uint8), so composer takes no extra render
+    at every reset to learn its shape."""
+    from vicesbook.tasks import wiping
+    calls = []
+    render = wiping.SurfaceWiping.render_agent_image
+    monkeypatch.setattr(wiping.SurfaceWiping, "render_agent_image",
+                        lambda self, physics: calls.append(1) or render(self, physics))
+    env = make("wiping", "panda", "vices", seed=0, observation="image")
+    env.reset()
+    calls.clear()
+    ts = env.reset()
+    assert len(calls) == 1
+    spec = env.observation_spec()["image"]
+    assert spec.shape == (IMAGE_SIZE, IMAGE_SIZE, 3) and spec.dtype == np.uint8
+    assert ts.observation["image"].shape == spec.shape and ts.observation["image"].dtype == np.uint8
+    calls.clear()
+    env.step(np.zeros(env.action_spec().shape))
+    assert len(calls) == 1

@@ -76,6 +76,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 from dm_control import composer, mjcf
+from dm_env import specs
 from dm_control.composer.observation import observable
 
 from vicesbook.control.ik import solve_ik
@@ -478,9 +479,11 @@ class SurfaceWiping(ControlledTask):
     def _extra_observables(self) -> dict:
         obs = joint_observables(self._arm) if self.joint_observations else {}
         if self.observation == "image":
-            obs["image"] = observable.Generic(self.render_agent_image
-                                              if self.image_pipeline == "sim"
-                                              else self.render_pipeline_image)
+            # the sim image declares its spec, so that composer does not render once more at
+            # every reset to learn its shape; the real proxy keeps that render, whose pixel noise
+            # draws are part of its recorded noise sequence
+            obs["image"] = (_AgentImage(self.render_agent_image) if self.image_pipeline == "sim"
+                            else observable.Generic(self.render_pipeline_image))
             return obs
 
         def stain(physics):
@@ -490,6 +493,14 @@ class SurfaceWiping(ControlledTask):
         obs.update(stain_xy=observable.Generic(stain),
                    stain_wiped=observable.Generic(lambda physics: self.wiped.astype(float)))
         return obs
+
+
+class _AgentImage(observable.Generic):
+    """The agent's IMAGE_SIZE^2 RGB observable, with its array spec."""
+
+    @property
+    def array_spec(self):
+        return specs.Array((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
 
 
 def segment_stain(image: np.ndarray) -> np.ndarray:
