@@ -465,7 +465,7 @@ def test_the_bfloat16_encoder_agrees_with_float32_to_its_precision():
 
 
 _GRADIENT_STEPS = """
-import sys, torch
+import hashlib, sys, torch
 from torch import nn
 from vicesbook.rl.ppo import Agent, keep_freed_memory
 applied = keep_freed_memory() if sys.argv[1] == "keep" else None
@@ -481,8 +481,8 @@ for _ in range(3):
     (mean.pow(2).mean() + value.pow(2).mean()).backward()
     nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
     opt.step()
-print(applied, torch.cat([p.detach().flatten() for p in agent.parameters()]).double().sum().item(),
-      float(agent.encoder.conv[0].weight.detach().double().pow(2).sum()))
+digest = hashlib.sha256(b"".join(p.detach().numpy().tobytes() for p in agent.parameters()))
+print(applied, digest.hexdigest())
 """
 
 
@@ -499,4 +499,4 @@ def test_keeping_freed_memory_leaves_the_gradient_steps_bit_for_bit_the_same():
         out[mode] = run.stdout.split()
     glibc = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
     assert out["keep"][0] == str(glibc) and out["default"][0] == "None"
-    assert out["keep"][1:] == out["default"][1:]  # printed with full repr: bitwise equal
+    assert out["keep"][1] == out["default"][1]  # a digest of every parameter's bytes

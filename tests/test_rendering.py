@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from vicesbook.tasks import make
-from vicesbook.tasks.rendering import (AGENT_RENDER_ENV, CULL_GROUP, agent_render_environment,
-                                       camera_frustum, outside_frustum, update_scene_culled)
+from vicesbook.glstate import AGENT_RENDER_ENV, agent_render_environment
+from vicesbook.tasks.rendering import (CULL_GROUP, camera_frustum, cullable, outside_frustum,
+                                       update_scene_culled)
 from vicesbook.tasks.wiping import IMAGE_SIZE, scripted_policy
 
 def _full(task, render, physics):
@@ -30,7 +31,8 @@ def test_the_culled_agent_image_is_the_full_render_bit_for_bit(space):
     task, rng = env.task, np.random.default_rng(0)
     model = env.physics.model.ptr
     link1 = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "panda/link1_collision")
-    steps, culled_link1, pad_in_view, culled_any = 0, 0, 0, set()
+    link7 = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "panda/link7_collision")
+    steps, culled_link1, link7_in_view, culled_any = 0, 0, 0, set()
     for _ in range(40):  # random torques end episodes early (collisions, joint limits)
         if steps >= 100:
             break
@@ -44,16 +46,17 @@ def test_the_culled_agent_image_is_the_full_render_bit_for_bit(space):
                                          task._camera_id, task._scene_option, 1.0)
             culled_any.update(culled.tolist())
             culled_link1 += int(link1 in culled)
-            pad_in_view += int(task._pad_id not in culled)
+            link7_in_view += int(link7 not in culled)
             steps += 1
             a = (scripted_policy(env, press_depth=0.02) if space == "vices"
                  else rng.uniform(-1, 1, env.action_spec().shape))
             ts = env.step(a)
     assert steps >= 100
-    # the base link (12,516 triangles) is out of view throughout; the pressing pad in view
+    # the base link (12,516 triangles) is out of view throughout; the wrist above the pressing
+    # pad (a mesh, so a candidate) in view
     assert culled_link1 == steps
     if space == "vices":
-        assert pad_in_view == steps
+        assert link7_in_view == steps
     assert model.geom_group[link1] == 0  # moved back after every scene update
     assert len(culled_any) >= 2
 
@@ -64,28 +67,42 @@ def test_the_culled_real_proxy_image_is_the_full_render_bit_for_bit():
                image_pipeline="real_proxy")
     task = env.task
     env.reset()
+    culled = set()
     for _ in range(25):
         task._camera_rng = np.random.default_rng(1)  # the same pixel noise for both renders
         full = _full(task, task.render_real_image, env.physics)
         task._camera_rng = np.random.default_rng(1)
         np.testing.assert_array_equal(task.render_real_image(env.physics), full)
+        culled.update(update_scene_culled(task._renderer, env.physics.model.ptr,
+                                          env.physics.data.ptr, task._real_camera_id,
+                                          task._real_option).tolist())
         env.step(scripted_policy(env, press_depth=0.02))
+    assert len(culled) >= 2  # the arm's base meshes, out of the moved camera's view
 
 
-def _box_scene(half, mesh=True):
+def _box_scene(half, mesh=True, camera='fovy="45"'):
     """A camera 1 m above the origin looking down, and a mocap cube: a mesh (8 vertices) or a
     box primitive."""
     corners = " ".join(f"{x * half} {y * half} {z * half}"
                        for x in (-1, 1) for y in (-1, 1) for z in (-1, 1))
     geom = ('type="mesh" mesh="cube"' if mesh else f'type="box" size="{half} {half} {half}"')
     xml = f"""<mujoco><visual><quality offsamples="0"/></visual>
+      <statistic extent="1" center="0 0 0"/>
       <asset><mesh name="cube" vertex="{corners}"/></asset><worldbody>
       <light pos="0 0 3" dir="0 0 -1"/>
-      <camera name="cam" pos="0 0 1" xyaxes="1 0 0 0 1 0" fovy="45"/>
+      <camera name="cam" pos="0 0 1" xyaxes="1 0 0 0 1 0" {camera}/>
       <body name="box" mocap="true"><geom {geom} rgba="1 0 0 1"/></body>
       </worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
     return model, mujoco.MjData(model)
+
+
+def _renderer(model, height, width):
+    """A renderer without shadows or reflections (else nothing is culled: see ``cullable``)."""
+    renderer = mujoco.Renderer(model, height, width)
+    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+        renderer.scene.flags[flag] = 0
+    return renderer
 
 
 @pytest.mark.parametrize("width,height", [(48, 48), (64, 32)])
@@ -94,7 +111,7 @@ def test_a_box_is_culled_exactly_when_it_cannot_reach_the_image(width, height):
     culled the full render is the empty view; with its corner inside it is kept, and seen."""
     half = 0.05
     model, data = _box_scene(half)
-    renderer = mujoco.Renderer(model, height, width)
+    renderer = _renderer(model, height, width)
     option = mujoco.MjvOption()
     aspect = width / height
     depth = 0.6
@@ -120,17 +137,58 @@ def test_a_box_is_culled_exactly_when_it_cannot_reach_the_image(width, height):
                 np.testing.assert_array_equal(renderer.render(), empty)
             if gap == 0.3:  # the centre out of view, an edge of the cube in it
                 assert seen
-    # in front of the near plane (behind the camera) is out too
-    data.mocap_pos[0] = [0, 0, 1.0 + half + 0.01]
-    mujoco.mj_forward(model, data)
-    assert update_scene_culled(renderer, model, data, 0, option, aspect, margin=0.0).size == 1
+    # behind the camera is out (beyond the side planes), and so is a box between the camera and
+    # its near plane; one that reaches past the near plane is kept
+    near = camera_frustum(renderer.scene, aspect)[4]  # 0.01 m: znear x the scene's extent of 1
+    assert near == pytest.approx(0.01)
+    small, small_data = _box_scene(0.1 * near)
+    small_renderer = _renderer(small, height, width)
+    for depth, expect in ((-0.5, 1), (0.5 * near, 1), (near, 0)):
+        small_data.mocap_pos[0] = [0, 0, 1.0 - depth]
+        mujoco.mj_forward(small, small_data)
+        assert update_scene_culled(small_renderer, small, small_data, 0, option, aspect,
+                                   margin=0.0).size == expect, depth
+    small_renderer.close()
     renderer.close()
     # primitives are never culled (clipping them costs next to nothing)
     model, data = _box_scene(half, mesh=False)
     data.mocap_pos[0] = [0, 0, 5.0]
     mujoco.mj_forward(model, data)
-    renderer = mujoco.Renderer(model, height, width)
+    renderer = _renderer(model, height, width)
     assert update_scene_culled(renderer, model, data, 0, option, aspect, margin=0.0).size == 0
+    renderer.close()
+
+
+def test_an_off_axis_camera_culls_by_its_own_frustum():
+    """A camera with intrinsics and a shifted principal point (MuJoCo's frustum_width and
+    frustum_center): the cube is culled just beyond each side of its asymmetric view, never
+    inside it."""
+    half, depth = 0.05, 0.6
+    intrinsics = ('sensorsize="0.02 0.02" focal="0.02 0.02" resolution="48 48" '
+                  'principal="0.003 0"')
+    model, data = _box_scene(half, camera=intrinsics)
+    renderer = _renderer(model, 48, 48)
+    option = mujoco.MjvOption()
+    data.mocap_pos[0] = [0, 0, 5.0]
+    mujoco.mj_forward(model, data)
+    renderer.update_scene(data, camera=0, scene_option=option)
+    empty = renderer.render().copy()
+    left, right = camera_frustum(renderer.scene, 1.0)[3][:2]
+    assert abs(left + right) > 0.05  # off-axis: the two side slopes differ
+    for slope, side in ((right, 1.0), (left, -1.0)):
+        for gap, expect_culled in ((1.03, True), (0.3, False)):
+            data.mocap_pos[0] = [slope * depth + side * gap * half * (1 + abs(slope)), 0,
+                                 1.0 - depth]
+            mujoco.mj_forward(model, data)
+            culled = update_scene_culled(renderer, model, data, 0, option, margin=0.0)
+            image = renderer.render()
+            assert (culled.size == 1) == expect_culled, (side, gap)
+            renderer.update_scene(data, camera=0, scene_option=option)
+            full = renderer.render()
+            if expect_culled:
+                np.testing.assert_array_equal(full, empty)
+            else:
+                assert (image != empty).any()
     renderer.close()
 
 
@@ -180,13 +238,15 @@ ts, digest = env.reset(), hashlib.sha256()
 for _ in range(30):
     digest.update(ts.observation["image"].tobytes())
     ts = env.step(scripted_policy(env, press_depth=0.02))
-print(digest.hexdigest(), parent_holds_render_state())
+threads = [open(f"/proc/self/task/{t}/comm").read() for t in os.listdir("/proc/self/task")]
+print(digest.hexdigest(), parent_holds_render_state(),
+      any(t.startswith("llvmpipe") for t in threads))
 """
 
 
 def test_rasterising_in_the_rendering_thread_gives_the_same_images():
     """LP_NUM_THREADS=0 (agent_render_environment) against llvmpipe's 2 rasteriser threads: the
-    same 30 frames of a pressing episode, bit for bit; and no driver threads are left behind."""
+    same 30 frames of a pressing episode, bit for bit."""
     import subprocess
     import sys
     out = {}
@@ -196,7 +256,9 @@ def test_rasterising_in_the_rendering_thread_gives_the_same_images():
                              capture_output=True, text=True)
         out[threads] = run.stdout.split()
     assert out["0"][0] == out["2"][0]
-    assert out["0"][1] == "False" and out["2"][1] == "True"  # llvmpipe threads only with 2
+    assert out["0"][2] == "False" and out["2"][2] == "True"  # llvmpipe threads only with 2
+    # without driver threads to see, the opened context still keeps worker processes from forking
+    assert out["0"][1] == out["2"][1] == "True"
 
 
 def test_the_agent_render_environment_keeps_what_the_user_set():
@@ -238,3 +300,27 @@ def test_a_reset_renders_the_agent_image_once(monkeypatch):
     calls.clear()
     env.step(np.zeros(env.action_spec().shape))
     assert len(calls) == 1
+
+
+def test_nothing_is_culled_where_the_frustum_does_not_decide_the_image():
+    """Shadows, reflections, stereo or a segmentation render: an off-screen mesh can matter."""
+    model, data = _box_scene(0.05)
+    data.mocap_pos[0] = [0, 0, 5.0]  # behind the camera
+    mujoco.mj_forward(model, data)
+    renderer = mujoco.Renderer(model, 16, 16)
+    option = mujoco.MjvOption()
+    renderer.update_scene(data, camera=0, scene_option=option)
+    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+        renderer.scene.flags[flag] = 0
+    assert cullable(renderer)
+    assert update_scene_culled(renderer, model, data, 0, option).size == 1
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 1
+    assert not cullable(renderer)
+    assert update_scene_culled(renderer, model, data, 0, option).size == 0
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+    renderer.scene.stereo = mujoco.mjtStereo.mjSTEREO_SIDEBYSIDE
+    assert update_scene_culled(renderer, model, data, 0, option).size == 0
+    renderer.scene.stereo = mujoco.mjtStereo.mjSTEREO_NONE
+    renderer.enable_segmentation_rendering()
+    assert update_scene_culled(renderer, model, data, 0, option).size == 0
+    renderer.close()

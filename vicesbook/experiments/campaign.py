@@ -55,6 +55,7 @@ import numpy as np
 import pandas as pd
 
 from vicesbook.experiments.provenance import code_version, software
+from vicesbook.glstate import agent_render_environment
 
 ROOT = Path(__file__).resolve().parents[2]
 CAMPAIGN_DIR = ROOT / "data" / "campaign"
@@ -564,7 +565,6 @@ def _die_with_parent() -> None:
 def _run_subprocess(cmd: list[str], log: str, kill_at: float) -> tuple[int, str]:
     """Run ``cmd`` (its output appended to ``log``); SIGTERM at ``kill_at`` as a last resort
     (trainings stop themselves before their deadline). Returns (exit code, last stderr line)."""
-    from vicesbook.tasks.rendering import agent_render_environment
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as out:
         out.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")

@@ -26,7 +26,6 @@ as ~0.665). With ``rollout_steps < episode_steps`` no episode is logged (NaN sta
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import dataclasses
 import math
 import platform
@@ -58,11 +57,12 @@ def keep_freed_memory() -> bool:
     activations in again. With the two thresholds raised, the memory stays in the process: the
     wiping encoder's float32 gradient step (375 images) takes 12-15 % less time
     (``tests/benchmarks/bench_cnn.py``), with the same arithmetic and the same results, bit for bit
-    (``tests/test_ppo.py``). The process keeps its peak memory (a few hundred MB) until it ends.
+    (``tests/test_ppo.py``). The setting is process-wide and stays after the learner is gone;
+    the process keeps its peak memory (a few hundred MB) until it ends.
     """
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
-    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc = ctypes.CDLL(None)  # the process's own symbols, glibc's mallopt among them
     return bool(libc.mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD)
                 and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD))
 

@@ -82,8 +82,13 @@ RENDER_THREAD_PREFIXES = ("llvmpipe", "gallium", "EGL", "egl", "nvidia")
 
 
 def parent_holds_render_state() -> bool:
-    """Whether this process runs GL driver threads (Mesa's ``llvmpipe-N`` after a render, ...):
-    then a forked child that renders would hang."""
+    """Whether this process runs GL driver threads (Mesa's ``llvmpipe-N`` after a render, ...)
+    or has opened a GL context through vicesbook (:mod:`vicesbook.glstate`; with
+    ``LP_NUM_THREADS=0`` there is no driver thread to see): then a forked child that renders
+    could hang."""
+    from vicesbook.glstate import context_opened
+    if context_opened():
+        return True
     try:
         tasks = os.listdir("/proc/self/task")
     except OSError:
@@ -158,7 +163,7 @@ class _Runner:
 def _worker(conn, spec: EnvSpec, indices: list[int]) -> None:
     import os
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from vicesbook.tasks.rendering import AGENT_RENDER_ENV
+    from vicesbook.glstate import AGENT_RENDER_ENV
     for key, value in AGENT_RENDER_ENV.items():  # before this process's first GL context
         os.environ.setdefault(key, value)
     try:

@@ -6,37 +6,30 @@ vertices. In the wiping task's top view the Panda's base link (``link1_collision
 triangles) is never in view and cost half of the 48x48 render (1.02 -> 0.55 ms a frame,
 ``tests/benchmarks/bench_render.py``).
 
-``update_scene_culled`` leaves out of the scene every mesh geom whose bounding box (``geom_aabb``, in
-the geom's frame, posed by ``geom_xpos`` / ``geom_xmat``) lies entirely outside one of the four
-side planes of the camera's frustum, or entirely in front of its near plane, by a margin. Such a
-geom cannot cover a pixel, so the rendered image is the same, bit for bit
+``update_scene_culled`` leaves out of the scene every mesh geom whose bounding box
+(``geom_aabb``, in the geom's frame, posed by ``geom_xpos`` / ``geom_xmat``) lies entirely outside
+one of the four side planes of the camera's frustum, or entirely nearer than its near plane, by a
+margin. Such a geom cannot cover a pixel, so the rendered image is the same, bit for bit
 (``tests/test_rendering.py`` compares culled and full renders over whole episodes). The frustum
 is MuJoCo's own: the scene camera's ``frustum_*`` fields, with the half-width MuJoCo's renderer
 derives from the viewport's aspect ratio. Planes and height fields (``geom_rbound`` = 0,
-unbounded) are never culled, nor is anything in an orthographic view. Only meshes are culled: an
+unbounded) are never culled, nor is anything in an orthographic view, a stereo view, a scene
+with shadows or reflections (an off-screen geom can cast one into view) or a segmentation
+render (``cullable``). Only meshes are culled: an
 off-screen primitive is clipped at next to no cost (culling the Sawyer's 9 off-screen primitive
 collision geoms saved nothing measurable and cost the second scene update). The test is compiled
 with numba (~30 us a frame, both scene updates included; ~15 us when nothing is culled).
 
-``agent_render_environment``: Mesa's llvmpipe rasterises a frame in 64x64 tiles spread over
-``LP_NUM_THREADS`` threads (default: one per core). The agent's 48x48 frame is a single tile, so
-those threads only hand it back and forth; with both cores busy (the campaign's two runs, training
-workers), a wiping rollout gathers ~15 % more samples/s with the frame rasterised in the thread
-that renders (``LP_NUM_THREADS=0``), the images identical (``tests/test_rendering.py``). The
-processes that render agent images for training (rollout workers, campaign items) start with it;
-a value set by the user is kept. Mesa reads it when the process opens its first GL context.
+``LP_NUM_THREADS=0`` for the processes that render agent images: see :mod:`vicesbook.glstate`.
 """
 
 from __future__ import annotations
-
-import os
 
 import mujoco
 import numpy as np
 
 from vicesbook.control.compiled import _njit
 
-AGENT_RENDER_ENV = {"LP_NUM_THREADS": "0"}  # see agent_render_environment
 CULL_GROUP = mujoco.mjNGROUP - 1  # where a culled geom is moved while the scene is built
 CULL_MARGIN = 0.01  # m: how far outside a plane a box must be
 MESH = int(mujoco.mjtGeom.mjGEOM_MESH)  # only meshes are culled (see the module note)
@@ -77,7 +70,7 @@ def _planes(forward, up, slopes, pos, near):
     for j in range(5):
         normals[j] /= np.sqrt(normals[j] @ normals[j])
         offsets[j] = normals[j] @ pos
-    offsets[4] += near  # -f . (p - pos) > -near: in front of the near plane
+    offsets[4] -= near  # -f . (p - pos) > -near: nearer than the near plane
     return normals, offsets
 
 
@@ -126,7 +119,7 @@ def _culled_geoms(xpos, xmat, aabb, rbound, gtype, group, shown, normals, offset
 def outside_frustum(centers: np.ndarray, axes: np.ndarray, half_sizes: np.ndarray, frustum,
                     margin: float = 0.0) -> np.ndarray:
     """Which boxes lie entirely outside the frustum of ``camera_frustum`` (beyond one of its four
-    side planes, or in front of its near plane) by more than ``margin`` (m).
+    side planes, or nearer than its near plane) by more than ``margin`` (m).
 
     ``centers`` (n, 3) m, world; ``axes`` (n, 3, 3): each box's axes as columns, in world
     coordinates (a geom's ``xmat``); ``half_sizes`` (n, 3) m."""
@@ -138,11 +131,27 @@ def outside_frustum(centers: np.ndarray, axes: np.ndarray, half_sizes: np.ndarra
     return out
 
 
+def cullable(renderer: mujoco.Renderer) -> bool:
+    """Whether what ``renderer`` draws from its scene is decided by the mono camera's frustum
+    alone: no stereo (each eye has its own frustum), no extra scene transform, no shadows or
+    reflections (an off-screen geom can cast one into view), no segmentation image (its colours
+    are scene indices)."""
+    scene = renderer.scene
+    flags = scene.flags
+    return (scene.stereo == mujoco.mjtStereo.mjSTEREO_NONE and not scene.enabletransform
+            and not flags[mujoco.mjtRndFlag.mjRND_SHADOW]
+            and not flags[mujoco.mjtRndFlag.mjRND_REFLECTION]
+            and not flags[mujoco.mjtRndFlag.mjRND_SEGMENT]
+            and not getattr(renderer, "_segmentation_rendering", False))
+
+
 def update_scene_culled(renderer: mujoco.Renderer, model: mujoco.MjModel, data: mujoco.MjData,
-                        camera: int, option: mujoco.MjvOption, aspect: float,
+                        camera: int, option: mujoco.MjvOption, aspect: float | None = None,
                         margin: float = CULL_MARGIN) -> np.ndarray:
     """``renderer.update_scene(data, camera, option)`` without the geoms outside the camera's
-    view; returns the ids of the geoms left out. ``aspect``: the image's width / height.
+    view; returns the ids of the geoms left out. ``aspect``: the image's width / height
+    (default: the renderer's). Nothing is culled unless :func:`cullable` (set the scene's shadow
+    and reflection flags off before calling).
 
     The culled geoms are moved to ``CULL_GROUP`` while the scene is built and moved back before
     this returns (the geom group plays no part in the physics); ``option`` must hide that group.
@@ -152,7 +161,10 @@ def update_scene_culled(renderer: mujoco.Renderer, model: mujoco.MjModel, data: 
         raise ValueError(f"the scene option shows geom group {CULL_GROUP}, the group culled geoms "
                          f"are hidden in; hide it (option.geomgroup[{CULL_GROUP}] = 0)")
     renderer.update_scene(data, camera=camera, scene_option=option)
-    frustum = camera_frustum(renderer.scene, aspect)
+    if not cullable(renderer):
+        return np.zeros(0, int)
+    frustum = camera_frustum(renderer.scene, aspect if aspect is not None
+                             else renderer.width / renderer.height)
     if frustum is None:
         return np.zeros(0, int)
     pos, forward, up, slopes, near = frustum
@@ -164,18 +176,10 @@ def update_scene_culled(renderer: mujoco.Renderer, model: mujoco.MjModel, data: 
     culled = out[:count]
     if count:
         saved = model.geom_group[culled].copy()
-        model.geom_group[culled] = CULL_GROUP
         try:
+            model.geom_group[culled] = CULL_GROUP
             renderer.update_scene(data, camera=camera, scene_option=option)
         finally:
             model.geom_group[culled] = saved
     return culled
 
-
-def agent_render_environment(environ=None) -> dict:
-    """``environ`` (default ``os.environ``) with ``AGENT_RENDER_ENV`` added where unset: the
-    environment of a process that renders agent images (see the module note)."""
-    out = dict(os.environ if environ is None else environ)
-    for key, value in AGENT_RENDER_ENV.items():
-        out.setdefault(key, value)
-    return out

@@ -10,6 +10,8 @@ from typing import Callable
 
 import numpy as np
 
+from vicesbook.glstate import note_context
+
 FPS = 20  # one frame per control step (50 ms): real time
 
 
@@ -28,6 +30,7 @@ def render_episode(env, policy: Callable, max_steps: int | None = None, camera: 
     per step, the reward terms and meters.
     """
     camera = camera or getattr(env.task, "video_camera", "overview")
+    note_context()
     ts = env.reset()
     physics = env.physics
     frames = [physics.render(height, width, camera_id=camera)]

@@ -81,6 +81,7 @@ from dm_control.composer.observation import observable
 
 from vicesbook.control.ik import solve_ik
 from vicesbook.control.operational import orientation_error
+from vicesbook.glstate import note_context
 from vicesbook.robots.tools import pad_solref
 from vicesbook.tasks.base import (PAYLOAD, START_NOISE, ContactForceMeter, ControlledTask,
                                   joint_observables)
@@ -399,16 +400,17 @@ class SurfaceWiping(ControlledTask):
         reflections or skybox; MuJoCo's own renderer, ~20 % faster than dm_control's here;
         the geoms outside the view culled, see :mod:`vicesbook.tasks.rendering`)."""
         if self._renderer is None:
+            note_context()
             self._renderer = mujoco.Renderer(physics.model.ptr, IMAGE_SIZE, IMAGE_SIZE)
             self._scene_option = mujoco.MjvOption()
             self._scene_option.geomgroup[:] = 0
             self._scene_option.geomgroup[0] = 1
         r = self._renderer
-        # the geoms outside the view left out: the same image, faster
-        self._update_scene(r, physics, self._camera_id, self._scene_option)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
             r.scene.flags[flag] = 0
+        # the geoms outside the view left out: the same image, faster
+        self._update_scene(r, physics, self._camera_id, self._scene_option)
         return r.render()
 
     # --- the sim-to-real image pipeline (image_pipeline="real_proxy") ---------------------------
@@ -435,10 +437,10 @@ class SurfaceWiping(ControlledTask):
             model.geom_rgba[top_id] = REAL_TABLE_RGBA
             model.geom_rgba[element_ids, :3] = REAL_STAIN_RGB
             r = self._real_renderer
-            self._update_scene(r, physics, self._real_camera_id, self._real_option)
             # the meshes instead of the collision geoms; no shadows (they cost 7 x the render)
             for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
                 r.scene.flags[flag] = 0
+            self._update_scene(r, physics, self._real_camera_id, self._real_option)
             image = r.render().astype(np.float64)
         finally:
             model.light_diffuse[:] = saved[0]
