@@ -378,3 +378,21 @@ phases = ["phase1"]
     ur5e = table.loc["eval:phase1/door/vices/s0:ur5e"]
     assert ur5e["state"] == "skipped" and "observes the 7 joints" in ur5e["note"]
     assert table.loc["eval:phase1/door/vices/s0:iiwa", "state"] == "blocked"  # 7 joints: runs
+
+
+def test_a_tasks_rate_is_read_from_its_latest_runs(tmp_path):
+    """The ETA's samples/s: the median over the task's last RECENT_RUNS runs in the plan's order
+    (the order they ran in), not over every run: the code got faster while they ran."""
+    from vicesbook.experiments.campaign import RECENT_RUNS, measured_rates, training_items
+    body = TOY_BODY.format(steps=1000).replace('action_spaces = ["vices"]',
+                                               'action_spaces = ["vices", "ee_low", "ee_medium"]')
+    plan = _plan(tmp_path, body, seeds="[0, 1]")
+    items = training_items(plan)
+    assert len(items) == 6 and RECENT_RUNS == 3
+    assert measured_rates(plan)["toy"] == 3000.0  # the plan's estimate: nothing measured
+    for k, item in enumerate(items[:5]):  # the first two slow, the next three fast
+        item.run_dir(plan).mkdir(parents=True)
+        fps = [100.0, 200.0][k] if k < 2 else 1000.0 + 100 * k
+        pd.DataFrame({"iteration": [1, 2], "charts/fps": [fps, fps]}).to_csv(
+            item.run_dir(plan) / "metrics.csv", index=False)
+    assert measured_rates(plan)["toy"] == 1300.0  # median of 1200, 1300, 1400

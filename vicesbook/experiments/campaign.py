@@ -393,21 +393,29 @@ def _env_steps_done(plan: Plan, item: Item) -> int:
     return done
 
 
+RECENT_RUNS = 3  # a task's rate: the median over its last runs in the plan's order
+
+
 def measured_rates(plan: Plan) -> dict[str, float]:
-    """Samples/s per task: the median ``charts/fps`` measured in this campaign's runs, else the
-    plan's estimate."""
+    """Samples/s per task, else the plan's estimate: the median ``charts/fps`` (over its last 20
+    iterations) of the task's last ``RECENT_RUNS`` runs with metrics, in the plan's round-robin
+    order, which is the order they ran in. The code gets faster while the campaign runs (door
+    runs went from ~390 to ~1,300 samples/s), so the first runs' rates would overstate the ETA."""
     rates = {k: float(v) for k, v in
              plan.data.get("estimates", {}).get("samples_per_second", {}).items()}
     measured: dict[str, list[float]] = {}
-    for metrics in plan.runs_dir.glob("*/*/*/s*/metrics.csv"):
+    for item in training_items(plan):
+        metrics = item.run_dir(plan) / "metrics.csv"
+        if not metrics.exists():
+            continue
         try:
             fps = pd.read_csv(metrics, usecols=["charts/fps"])["charts/fps"].dropna()
         except (ValueError, pd.errors.EmptyDataError):
             continue
         if len(fps):
-            measured.setdefault(metrics.parents[2].name, []).append(float(fps.tail(20).median()))
+            measured.setdefault(item.task, []).append(float(fps.tail(20).median()))
     for task, values in measured.items():
-        rates[task] = float(np.median(values))
+        rates[task] = float(np.median(values[-RECENT_RUNS:]))
     return rates
 
 
