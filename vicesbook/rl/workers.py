@@ -163,9 +163,8 @@ class _Runner:
 def _worker(conn, spec: EnvSpec, indices: list[int]) -> None:
     import os
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from vicesbook.glstate import AGENT_RENDER_ENV
-    for key, value in AGENT_RENDER_ENV.items():  # before this process's first GL context
-        os.environ.setdefault(key, value)
+    from vicesbook.glstate import agent_render_environment
+    os.environ.update(agent_render_environment())  # before this process's first GL context
     try:
         runner = _Runner(spec, indices)
         conn.send(("ok", describe(runner.envs[0])))

@@ -76,8 +76,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 from dm_control import composer, mjcf
-from dm_env import specs
 from dm_control.composer.observation import observable
+from dm_env import specs
 
 from vicesbook.control.ik import solve_ik
 from vicesbook.control.operational import orientation_error
@@ -390,8 +390,7 @@ class SurfaceWiping(ControlledTask):
 
     def _update_scene(self, renderer, physics, camera_id: int, option) -> None:
         if self.cull_outside_view:
-            update_scene_culled(renderer, physics.model.ptr, physics.data.ptr, camera_id, option,
-                                aspect=renderer.width / renderer.height)
+            update_scene_culled(renderer, physics.model.ptr, physics.data.ptr, camera_id, option)
         else:
             renderer.update_scene(physics.data.ptr, camera=camera_id, scene_option=option)
 
