@@ -115,6 +115,21 @@ def test_verdict_rules_on_constructed_per_seed_values():
     assert evaluate_condition({**best, "among": ["vices", "short"]}, s, 3)[0] is None
     # excluded spaces (phase 2: never learned) leave the comparison
     assert evaluate_condition({**best, "space": "ee_medium"}, s, 3, {"vices"})[0] is True
+    assert evaluate_condition(best, s, 3, {"vices"}) == (
+        False, "vices was skipped in this phase (never learned)")
+    # ... and a condition that names one fails, unless it says that it holds then
+    ok, why = evaluate_condition({**above, "spaces": ["vices", "ee_low"]}, s, 3, {"ee_low"})
+    assert ok is False and why.startswith("ee_low: skipped in this phase (never learned)")
+    assert evaluate_condition({**above, "spaces": ["vices", "ee_low"], "if_skipped": "holds"},
+                              s, 3, {"ee_low"}) == (True, "")
+    with pytest.raises(ValueError, match="if_skipped = 'maybe'; choose one of fails, holds"):
+        evaluate_condition({**above, "spaces": ["vices"], "if_skipped": "maybe"}, s, 3)
+    # a summary may need fewer seeds (phase 2: seeds that never learned have no value)
+    assert evaluate_condition({**above, "spaces": ["short"]},
+                              {"short": {**s["short"], "required": 2}}, 3)[0] is True
+    # insufficient data goes first, even where another space already fails
+    ok, why = evaluate_condition({**above, "spaces": ["ee_medium", "short"]}, s, 3)
+    assert ok is None and why == "short: n=2 < 3"
 
 
 TOY_BODY = """
@@ -236,6 +251,90 @@ spaces = ["vices"]
     # a second run has nothing left to do but the failed item, which it leaves alone
     again = run_campaign(hours=0.05, plan=plan, verbose=False)
     assert (again["state"] == status.reset_index()["state"]).all()
+
+
+PHASE2_BODY = """
+[phase1]
+tasks = ["toy_early_end"]
+action_spaces = ["vices"]
+steps = 200
+profile = "paper"
+task_options = {{ toy_early_end = {{ p_early = 0.0, horizon = 20 }} }}
+[phase2]
+from = "phase1"
+tasks = ["toy_early_end"]
+action_spaces = ["vices"]
+steps = 100
+energy_penalty = 0.25
+eligible_min_full_episodes = {need}
+[transfer]
+robots = ["panda"]
+episodes = 2
+phases = ["phase1", "phase2"]
+[[claims]]
+id = 2
+task = "toy_early_end"
+phase = "phase2"
+statement = "toy: phase 2 keeps success"
+statistic = "success_change"
+unit = "fraction"
+rule = "reproduced if ci_low >= 0"
+[[claims.conditions]]
+kind = "above"
+statistic = "success_change"
+bound = "ci_low"
+value = 0.0
+spaces = ["vices"]
+[[claims]]
+id = 3
+task = "toy_early_end"
+phase = "phase2"
+statement = "toy: vices does not lose success in phase 2"
+statistic = "success_change"
+unit = "fraction"
+rule = "reproduced if ci_low >= 0 (or never learned)"
+[[claims.conditions]]
+kind = "above"
+statistic = "success_change"
+bound = "ci_low"
+value = 0.0
+spaces = ["vices"]
+if_skipped = "holds"
+"""
+
+
+def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
+    from vicesbook.experiments.campaign import execute_item
+
+    # seed 0 under a plan whose eligibility no run can meet: its phase 2 is skipped
+    first = _plan(tmp_path, PHASE2_BODY.format(need=1.01), seeds="[0]")
+    run_campaign(hours=0.1, plan=first, verbose=False)
+    assert status_table(first).set_index("item").loc[
+        "phase2/toy_early_end/vices/s0", "state"] == "skipped"
+    claims = findings(first)[0].set_index("claim")
+    # a claim on a space that never learned is not reproduced; one that allows it holds
+    assert claims.loc[2, "verdict"] == "not reproduced"
+    assert "vices: skipped in this phase (never learned)" in claims.loc[2, "reasons"]
+    assert claims.loc[3, "verdict"] == "reproduced"
+    assert claims.loc[2, "excluded"] == "vices"
+    # recorded (skipped.json), the skip outlives a change of the eligibility rule
+    assert execute_item(first, "phase2/toy_early_end/vices/s0") == "skipped"
+    # the plan gains seed 1, and a rule every run meets (every episode succeeds)
+    plan = _plan(tmp_path, PHASE2_BODY.format(need=0.5).replace(
+        "min_seeds = 1", "min_seeds = 2"), seeds="[0, 1]")
+    assert findings(plan)[0].set_index("claim").loc[2, "verdict"] == "insufficient data"
+    run_campaign(hours=0.1, plan=plan, verbose=False)
+    states = status_table(plan).set_index("item")["state"]
+    assert states["phase2/toy_early_end/vices/s0"] == "skipped"
+    assert states["eval:phase2/toy_early_end/vices/s1:panda"] == "done"
+    claims, values = findings(plan)
+    claims = claims.set_index("claim")
+    # min_seeds 2 less the one seed that never learned: seed 1 alone gives the verdict
+    assert claims.loc[2, "verdict"] == "reproduced"  # success 1 before and after: change 0
+    assert claims.loc[2, "values"] == "vices: 0 [0, 0] n=1 (seed 0 never learned)"
+    assert claims.loc[2, "excluded"] == ""
+    row = values[values["claim"] == 2].iloc[0]
+    assert (row["required"], row["skipped_seeds"], row["seeds"]) == (1, "0", "1")
 
 
 def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(tmp_path):

@@ -889,50 +889,97 @@ def _space_summary(data: _Data, cond: dict, claim: dict, space: str, cache: dict
                       "ci_low": lo, "ci_high": hi, "n": n,
                       "seeds": " ".join(str(s) for s in sorted(vals)),
                       "per_seed": json.dumps({str(k): v for k, v in sorted(vals.items())})}
+        # phase 2: seeds skipped as never learned have no value; the others are needed
+        min_seeds = int(fcfg.get("min_seeds", 3))
+        skipped = _phase2_skipped(data, claim, cond, space)
+        cache[key]["required"] = (min_seeds if skipped is None
+                                  else max(1, min_seeds - len(skipped[0])))
+        cache[key]["skipped_seeds"] = " ".join(str(x) for x in skipped[0]) if skipped else ""
     return cache[key]
+
+
+def _phase2_skipped(data: _Data, claim: dict, cond: dict, space: str
+                    ) -> tuple[list[int], int] | None:
+    """For a phase-2 statistic of ``space``: ``(seeds whose phase-2 run was skipped as never
+    learned, number of its phase-2 runs)``; None for any other statistic."""
+    if cond.get("phase", claim["phase"]) != "phase2" and not cond["statistic"].endswith("_change"):
+        return None
+    plan = data.plan
+    if "phase2" not in plan.data or space not in plan.data["phase2"]["action_spaces"]:
+        return None
+    items = [x for seed in plan.seeds for x in _phase_items(plan, "phase2", seed)
+             if x.task == claim["task"] and x.action_space == space]
+    if not items:
+        return None
+    return sorted(x.seed for x in items if item_state(plan, x)[0] == "skipped"), len(items)
 
 
 def _excluded(data: _Data, claim: dict, cond: dict, space: str) -> bool:
     """Phase-2 spaces whose every seed was skipped (never learned) leave the comparison."""
-    if cond.get("phase", claim["phase"]) != "phase2" and not cond["statistic"].endswith("_change"):
-        return False
-    plan = data.plan
-    if "phase2" not in plan.data or space not in plan.data["phase2"]["action_spaces"]:
-        return False
-    items = [x for seed in plan.seeds for x in _phase_items(plan, "phase2", seed)
-             if x.task == claim["task"] and x.action_space == space]
-    return bool(items) and all(item_state(plan, x)[0] == "skipped" for x in items)
+    skipped = _phase2_skipped(data, claim, cond, space)
+    return skipped is not None and len(skipped[0]) == skipped[1]
+
+
+IF_SKIPPED = ("fails", "holds")
+
+
+def _skipped_note(summary: dict) -> str:
+    seeds = summary.get("skipped_seeds", "")
+    if not seeds:
+        return ""
+    return f" (seed{'s' if ' ' in seeds else ''} {seeds} never learned)"
+
+
+def _needed(s: dict | None, min_seeds: int) -> tuple[int, int]:
+    """``(n, seeds needed)`` of a space's summary (``required`` where the summary sets it)."""
+    if s is None:
+        return 0, min_seeds
+    return s["n"], int(s.get("required", min_seeds))
 
 
 def evaluate_condition(cond: dict, summaries: dict[str, dict], min_seeds: int,
                        excluded: set[str] = frozenset()) -> tuple[bool | None, str]:
     """One rule condition on per-space summaries ``{space: {mean, ci_low, ci_high, n}}``:
-    True / False, or None when a space it needs has fewer than ``min_seeds`` values."""
+    True / False, or None when a space it names has fewer values than it needs
+    (``min_seeds``, or the summary's ``required``: a phase-2 statistic needs ``min_seeds`` less
+    the seeds skipped as never learned, at least 1).
+
+    ``excluded`` spaces (phase 2: every seed never learned) have no value. An above / below
+    condition on such a space fails (the claim names a space that never learned) unless the
+    condition says ``if_skipped = "holds"`` (a claim that the space does *not* do something,
+    e.g. keep its success); ``best`` fails when its ``space`` is excluded and leaves excluded
+    spaces out of ``among``."""
     kind = cond["kind"]
+    if_skipped = cond.get("if_skipped", "fails")
+    if if_skipped not in IF_SKIPPED:
+        raise ValueError(f"claim condition if_skipped = {if_skipped!r}; choose one of "
+                         f"{', '.join(IF_SKIPPED)}")
     if kind in ("above", "below"):
         bound, value = cond.get("bound", "mean"), float(cond["value"])
-        results = []
-        for space in cond["spaces"]:
-            if space in excluded:
-                continue
-            s = summaries.get(space)
-            if s is None or s["n"] < min_seeds:
-                return None, f"{space}: n={0 if s is None else s['n']} < {min_seeds}"
-            x = s[bound]
+        named = [sp for sp in cond["spaces"] if sp not in excluded]
+        for space in named:  # insufficient data first, as the plan's rule reads
+            n, need = _needed(summaries.get(space), min_seeds)
+            if n < need:
+                return None, f"{space}: n={n} < {need}"
+        skipped = [sp for sp in cond["spaces"] if sp in excluded]
+        if skipped and if_skipped == "fails":
+            return False, (f"{', '.join(skipped)}: skipped in this phase (never learned), no "
+                           f"{cond['statistic']}")
+        for space in named:
+            x = summaries[space][bound]
             ok = x >= value if kind == "above" else x < value
-            results.append(ok)
             if not ok:
                 return False, (f"{space}: {cond['statistic']} {bound} {x:.4g} "
                                f"{'<' if kind == 'above' else '>='} {value:g}")
         return True, ""
     if kind == "best":
         space, among = cond["space"], [a for a in cond["among"] if a not in excluded]
+        for a in among:
+            n, need = _needed(summaries.get(a), min_seeds)
+            if n < need:
+                return None, f"{a}: n={n} < {need}"
         if space in excluded:
             return False, f"{space} was skipped in this phase (never learned)"
-        for a in among:
-            s = summaries.get(a)
-            if s is None or s["n"] < min_seeds:
-                return None, f"{a}: n={0 if s is None else s['n']} < {min_seeds}"
         me = summaries[space]["mean"]
         others = {a: summaries[a]["mean"] for a in among if a != space}
         better = (lambda x, y: x > y) if cond.get("direction", "max") == "max" else \
@@ -943,7 +990,7 @@ def evaluate_condition(cond: dict, summaries: dict[str, dict], min_seeds: int,
                            f"{'above' if cond.get('direction', 'max') == 'max' else 'below'} "
                            + ", ".join(f"{a} ({others[a]:.4g})" for a in beaten))
         return True, ""
-    raise ValueError(f"unknown condition kind {kind!r}")
+    raise ValueError(f"unknown condition kind {kind!r}; choose one of above, below, best, any")
 
 
 def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -969,8 +1016,10 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
                     for sub in cond["of"]:
                         ex = {space} if _excluded(data, claim, sub, space) else set()
                         excluded_all |= ex
-                        subs.append(evaluate_condition({**sub, "spaces": [space]},
-                                                       summaries_for(sub, [space]), min_seeds, ex))
+                        subs.append(evaluate_condition(
+                            {"if_skipped": cond.get("if_skipped", "fails"), **sub,
+                             "spaces": [space]},
+                            summaries_for(sub, [space]), min_seeds, ex))
                     if any(v is True for v, _ in subs):
                         per_space.append((True, ""))
                     elif any(v is None for v, _ in subs):
@@ -1002,8 +1051,8 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
             "claim": claim["id"], "task": claim["task"], "phase": claim["phase"],
             "statistic": claim["statistic"], "robot": main["robot"], "unit": claim["unit"],
             "values": "; ".join(
-                f"{sp}: {s['mean']:.3g} [{s['ci_low']:.3g}, {s['ci_high']:.3g}] n={s['n']}"
-                if s["n"] else f"{sp}: n=0" for sp, s in shown.items()),
+                (f"{sp}: {s['mean']:.3g} [{s['ci_low']:.3g}, {s['ci_high']:.3g}] n={s['n']}"
+                 if s["n"] else f"{sp}: n=0") + _skipped_note(s) for sp, s in shown.items()),
             "paper": claim["statement"], "rule": claim["rule"], "verdict": verdict,
             "reasons": " | ".join(reasons),
             "excluded": " ".join(sorted(excluded_all)),
