@@ -171,6 +171,24 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     assert len(curves) == 600 and {"code_version", "plan_digest", "run"} <= set(curves.columns)
 
 
+PHASE2_CLAIM = """
+[[claims]]
+id = 2
+task = "toy_early_end"
+phase = "phase2"
+statement = "toy: phase 2 keeps success"
+statistic = "success_change"
+unit = "fraction"
+rule = "reproduced if ci_low >= 0"
+[[claims.conditions]]
+kind = "above"
+statistic = "success_change"
+bound = "ci_low"
+value = 0.0
+spaces = ["vices"]
+"""
+
+
 def test_a_failing_run_is_recorded_others_complete_phase2_and_tables(tmp_path):
     plan = _plan(tmp_path, """
 [phase1]
@@ -205,21 +223,7 @@ statistic = "eval_success"
 bound = "ci_low"
 value = 0.9
 spaces = ["vices"]
-[[claims]]
-id = 2
-task = "toy_early_end"
-phase = "phase2"
-statement = "toy: phase 2 keeps success"
-statistic = "success_change"
-unit = "fraction"
-rule = "reproduced if ci_low >= 0"
-[[claims.conditions]]
-kind = "above"
-statistic = "success_change"
-bound = "ci_low"
-value = 0.0
-spaces = ["vices"]
-""", seeds="[0]")
+""" + PHASE2_CLAIM, seeds="[0]")
     status = run_campaign(hours=0.2, plan=plan, verbose=False).set_index("item")
     assert status.loc["phase1/toy/vices/s0", "state"] == "failed"
     assert "bogus" in status.loc["phase1/toy/vices/s0", "note"]
@@ -271,21 +275,7 @@ eligible_min_full_episodes = {need}
 robots = ["panda"]
 episodes = 2
 phases = ["phase1", "phase2"]
-[[claims]]
-id = 2
-task = "toy_early_end"
-phase = "phase2"
-statement = "toy: phase 2 keeps success"
-statistic = "success_change"
-unit = "fraction"
-rule = "reproduced if ci_low >= 0"
-[[claims.conditions]]
-kind = "above"
-statistic = "success_change"
-bound = "ci_low"
-value = 0.0
-spaces = ["vices"]
-[[claims]]
+{claim}[[claims]]
 id = 3
 task = "toy_early_end"
 phase = "phase2"
@@ -307,7 +297,8 @@ def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
     from vicesbook.experiments.campaign import execute_item
 
     # seed 0 under a plan whose eligibility no run can meet: its phase 2 is skipped
-    first = _plan(tmp_path, PHASE2_BODY.format(need=1.01), seeds="[0]")
+    first = _plan(tmp_path, PHASE2_BODY.format(need=1.01, claim=PHASE2_CLAIM),
+                  seeds="[0]")
     run_campaign(hours=0.1, plan=first, verbose=False)
     assert status_table(first).set_index("item").loc[
         "phase2/toy_early_end/vices/s0", "state"] == "skipped"
@@ -320,7 +311,7 @@ def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
     # recorded (skipped.json), the skip outlives a change of the eligibility rule
     assert execute_item(first, "phase2/toy_early_end/vices/s0") == "skipped"
     # the plan gains seed 1, and a rule every run meets (every episode succeeds)
-    plan = _plan(tmp_path, PHASE2_BODY.format(need=0.5).replace(
+    plan = _plan(tmp_path, PHASE2_BODY.format(need=0.5, claim=PHASE2_CLAIM).replace(
         "min_seeds = 1", "min_seeds = 2"), seeds="[0, 1]")
     assert findings(plan)[0].set_index("claim").loc[2, "verdict"] == "insufficient data"
     run_campaign(hours=0.1, plan=plan, verbose=False)
