@@ -1,5 +1,7 @@
 """PPO: GAE and loss against hand-worked values; learning, determinism, resume, bad input."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -137,6 +139,24 @@ def test_resume_reproduces_the_uninterrupted_table(tmp_path):
     pd.testing.assert_frame_equal(full.drop(columns=WALL_CLOCK), resumed.drop(columns=WALL_CLOCK))
     on_disk = pd.read_csv(tmp_path / "part" / "metrics.csv")
     assert len(on_disk) == len(full)
+
+
+def test_a_run_resumed_on_newer_code_keeps_each_iterations_code_version(tmp_path,
+                                                                         monkeypatch):
+    from vicesbook.experiments.campaign import _row_versions
+
+    monkeypatch.setattr(train_module, "code_version", lambda: "aaaa")
+    _toy(tmp_path, "v", steps=3000, stop_after_iterations=6)
+    monkeypatch.setattr(train_module, "code_version", lambda: "bbbb")
+    _toy(tmp_path, "v", steps=3000, resume=True)
+    table = pd.read_csv(tmp_path / "v" / "metrics.csv")
+    assert table["code_version"].tolist() == ["aaaa"] * 6 + ["bbbb"] * 9
+    assert json.loads((tmp_path / "v" / "config.json").read_text())["code_version"] == "bbbb"
+    assert _row_versions(table) == "aaaa:6 bbbb:9"
+    # rows written before rows carried a version
+    assert _row_versions(table.drop(columns="code_version")) == "unrecorded:15"
+    table.loc[:9, "code_version"] = None
+    assert _row_versions(table) == "unrecorded:10 bbbb:5"
 
 
 def test_a_checkpoint_killed_mid_write_is_never_loaded(tmp_path, monkeypatch):

@@ -705,6 +705,17 @@ def _write_table(table: pd.DataFrame, path: Path, plan: Plan) -> Path:
     return path
 
 
+def _row_versions(metrics: pd.DataFrame) -> str:
+    """The code versions that made a run's iterations, in order, with their iteration counts
+    (``"<version>:<n> ..."``; ``unrecorded:<n>`` for rows written before rows carried one)."""
+    if metrics.empty:
+        return ""
+    versions = (metrics["code_version"].fillna("unrecorded") if "code_version" in metrics
+                else pd.Series(["unrecorded"] * len(metrics)))
+    runs = (versions != versions.shift()).cumsum()
+    return " ".join(f"{g.iloc[0]}:{len(g)}" for _, g in versions.groupby(runs))
+
+
 def runs_table(plan: Plan) -> pd.DataFrame:
     rows = []
     for item in training_items(plan):
@@ -723,7 +734,9 @@ def runs_table(plan: Plan) -> pd.DataFrame:
                "run_dir": str(run_dir.relative_to(plan.root))}
         metrics = run_dir / "metrics.csv"
         if metrics.exists():
-            tail = pd.read_csv(metrics).tail(FINAL_WINDOW)
+            table = pd.read_csv(metrics)
+            row["code_versions"] = _row_versions(table)
+            tail = table.tail(FINAL_WINDOW)
             for col in tail.columns:
                 if col.startswith("episode/"):
                     row[f"final_{col.split('/', 1)[1]}"] = float(tail[col].mean())
@@ -748,7 +761,10 @@ def curves_table(plan: Plan) -> pd.DataFrame:
             t.insert(1, "phase", item.phase)
             t["profile"] = item.profile
             cfg = _read_json(item.run_dir(plan) / "config.json") or {}
-            t["code_version"] = cfg.get("code_version", "")
+            # per iteration, the code that made it (recorded since session 6: older rows are
+            # empty); run_code_version is the code of the run's latest start
+            t["code_version"] = (t["code_version"].fillna("") if "code_version" in t else "")
+            t["run_code_version"] = cfg.get("code_version", "")
             parts.append(t)
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 

@@ -2,9 +2,11 @@
 
 A run directory holds:
 
-* ``config.json``: the environment spec, the PPO config, code version and software versions;
+* ``config.json``: the environment spec, the PPO config, code version (of the latest start)
+  and software versions;
 * ``metrics.csv``: one row per PPO iteration (env steps, episode return / success / energy /
-  force, losses, KL, fps), rewritten atomically after every iteration;
+  force, losses, KL, fps, and the ``code_version`` that made it: a run resumed on newer code
+  keeps each row's), rewritten atomically after every iteration;
 * ``checkpoint.pt``: learner state after the last finished iteration, written atomically
   (temporary file, fsync, rename), so a run killed at any moment leaves either the previous or
   the new checkpoint, never a torn one;
@@ -291,7 +293,9 @@ def _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progres
                 break
             started = time.time()
             row = learner.iteration()
-            row.update({"task": task, "robot": robot, "action_space": action_space, "seed": seed})
+            # the code that made this iteration: a run resumed on newer code keeps each row's
+            row.update({"task": task, "robot": robot, "action_space": action_space, "seed": seed,
+                        "code_version": meta["code_version"]})
             rows.append(row)
             state = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
                      "learner": learner.state_dict(), "rows": rows, "obs_dim": env.obs_dim,
