@@ -416,7 +416,8 @@ def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly
     plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
     run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
     proc = subprocess.Popen([sys.executable, "-m", "vicesbook", "campaign", "run", "--hours",
-                             "0.1", "--plan", str(plan.path), "--root", str(plan.root)],
+                             "0.1", "--plan", str(plan.path), "--root", str(plan.root),
+                             "--allow-dirty"],  # (not this test's subject; see the next one)
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while time.time() < deadline and not (run_dir / "metrics.csv").exists():
@@ -437,6 +438,22 @@ def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly
                        "norm_reward": False})
     full = pd.read_csv(tmp_path / "full" / "metrics.csv")
     pd.testing.assert_frame_equal(resumed.drop(columns=WALL_CLOCK), full.drop(columns=WALL_CLOCK))
+
+
+def test_campaign_run_refuses_uncommitted_code_unless_allowed(tmp_path, monkeypatch, capsys):
+    from vicesbook.__main__ import main
+    from vicesbook.experiments import campaign
+
+    plan = _plan(tmp_path, TOY_BODY.format(steps=200), seeds="[0]")
+    argv = ["campaign", "run", "--hours", "0.01", "--plan", str(plan.path)]
+    monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab+dirty")
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "uncommitted code changes (code version 0123456789ab+dirty)" in err
+    assert "--allow-dirty" in err and not plan.runs_dir.exists()  # nothing started
+    assert campaign.require_committed_code(allow_dirty=True) == "0123456789ab+dirty"
+    monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab")
+    assert campaign.require_committed_code() == "0123456789ab"
 
 
 def test_joint_space_policies_skip_arms_with_another_number_of_joints(tmp_path):
