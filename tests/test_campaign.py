@@ -503,3 +503,23 @@ def test_a_tasks_rate_is_read_from_its_latest_runs(tmp_path):
         pd.DataFrame({"iteration": [1, 2], "charts/fps": [fps, fps]}).to_csv(
             item.run_dir(plan) / "metrics.csv", index=False)
     assert measured_rates(plan)["toy"] == 1300.0  # median of 1200, 1300, 1400
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly():
+    """``campaign plan | head -1``: the command stops with status 1 and no traceback (a 4 KiB
+    pipe, so that the 666-item plan's ~70 KB listing must overrun it after the reader left)."""
+    import fcntl
+    import os
+    import subprocess
+    import sys
+
+    read, write = os.pipe()
+    fcntl.fcntl(write, fcntl.F_SETPIPE_SZ, 4096)
+    proc = subprocess.Popen([sys.executable, "-m", "vicesbook", "campaign", "plan"],
+                            stdout=write, stderr=subprocess.PIPE)
+    os.close(write)
+    with os.fdopen(read, "rb") as out:
+        first = out.readline()
+    _, err = proc.communicate(timeout=120)
+    assert first.split()[:2] == [b"0", b"train"]  # the listing's first item
+    assert proc.returncode == 1 and b"Traceback" not in err, err.decode()

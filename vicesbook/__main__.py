@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 
@@ -147,5 +148,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _entry() -> int:
+    """:func:`main` for ``python -m vicesbook``. A reader that stops early (``campaign status |
+    head``) closes our stdout: stop quietly with status 1, as Unix tools do, and send what is
+    still buffered to /dev/null so that the interpreter's own flush at exit cannot fail too."""
+    try:
+        code = main()
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(_entry())
