@@ -11,11 +11,15 @@ Hinge dynamics (our choice; the paper gives no numbers): dry friction ``HINGE_FR
 needs 2.5 / 0.25 = 10 N at the handle before the door moves. With a delta action of at most
 5 cm, an end-effector impedance policy pushes with at most about Lambda kp 0.05 m: at ee_low
 (kp = 10 1/s^2) that is ~5 N on the Panda and ~3 N on the Sawyer (Lambda_xx ~ 10 and 6 kg), below
-the friction, so ee_low cannot open the door, as the paper reports; ee_medium (~75 N) and vices
-can. ee_low therefore fails the door *by construction* of these numbers (5 N is below the 10 N the
-handle needs): the paper's finding is reproduced by the friction we chose, not learned. The
-friction is not tuned to make any finding come out; it is a hinge a 40 N payload arm opens with
-a quarter of its payload. Leaf: 0.35 x 0.8 x 0.02 m, 4 kg.
+the friction; ee_medium (~75 N) and vices can. That bound is static. A *steady* ee_low push cannot
+open the door (the scripted policy stalls; a push along the handle's arc moves it ~4 degrees in
+10 s), but a learned one does more: the campaign's door ee_low seed 0 opens it to 25-34 degrees
+(success ~0.58, never the goal) by wiggling, with near bang-bang wrist rotations and pumping up
+and down the bar, which give the caged handle contact forces of 20-40 N, several times the static
+push. With the rotations or the vertical motion zeroed, the same policy moves the door less than
+2 degrees. (The paper: ee_low "cannot exert high enough forces to overcome the friction".) The
+friction is not tuned to make any finding come out; it is a hinge a 40 N payload arm opens with a
+quarter of its payload. Leaf: 0.35 x 0.8 x 0.02 m, 4 kg.
 
 Reward per control step (terms in ``task.last_reward_terms``):
 
