@@ -145,7 +145,7 @@ phases = ["phase1"]
 """
 
 
-def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_path):
+def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_path, capsys):
     steps = 60_000  # 600 iterations of 100 steps: more than the first budget allows
     plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
     start = time.time()
@@ -158,8 +158,16 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     assert 0 < len(part) < 600
     assert load_checkpoint(run_dir / "checkpoint.pt")["learner"]["iteration_done"] == len(part)
     assert status_table(plan).set_index("item").loc["phase1/toy/vices/s0", "state"] == "partial"
-    run_campaign(hours=0.1, plan=plan, verbose=False)
+    capsys.readouterr()
+    run_campaign(hours=0.1, plan=plan)  # verbose: what starts and ends, and a bar of env steps
     assert (run_dir / "done.json").exists() and (run_dir / "eval_panda.csv").exists()
+    out, err = capsys.readouterr()
+    assert out.splitlines() == ["start phase1/toy/vices/s0", "done     phase1/toy/vices/s0",
+                                "start eval:phase1/toy/vices/s0:panda",
+                                "done     eval:phase1/toy/vices/s0:panda"]
+    bar = err.replace("\r", "\n")
+    assert f"campaign env steps:" in bar  # from where the first run stopped, to the end
+    assert f" {100 * len(part)}/{steps} " in bar and f" {steps}/{steps} " in bar
     resumed = pd.read_csv(run_dir / "metrics.csv")
     full = train("toy", steps=steps, out=tmp_path / "full", workers=0, show_progress=False,
                  ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1,
@@ -523,3 +531,22 @@ def test_a_reader_that_stops_early_ends_the_command_quietly():
     _, err = proc.communicate(timeout=120)
     assert first.split()[:2] == [b"0", b"train"]  # the listing's first item
     assert proc.returncode == 1 and b"Traceback" not in err, err.decode()
+
+
+def test_the_ray_backend_runs_the_plan_on_a_local_instance(tmp_path, monkeypatch):
+    """``campaign run --backend ray``: each item a Ray task; the bar polls them (every 0.5 s
+    here) while they run, and the toy plan's run and its evaluation both finish."""
+    import ray
+
+    from vicesbook.experiments import campaign
+
+    monkeypatch.setattr(campaign, "PROGRESS_SECONDS", 0.5)
+    plan = _plan(tmp_path, TOY_BODY.format(steps=2000), seeds="[0]")
+    try:
+        status = run_campaign(hours=0.05, backend="ray", plan=plan, verbose=False)
+    finally:
+        ray.shutdown()
+    assert set(status["state"]) == {"done"} and len(status) == 2
+    run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
+    assert len(pd.read_csv(run_dir / "metrics.csv")) == 20  # 2000 steps of 100
+    assert len(pd.read_csv(run_dir / "eval_panda.csv")) == 2  # the plan's 2 episodes

@@ -634,7 +634,9 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
 
     Each item runs in its own process; at most ``parallel`` at once (``backend="ray"``: as Ray
     tasks of 1 CPU, on ``ray_address`` or a local instance). Stops when the budget is spent or
-    nothing more can start, then regenerates the tables.
+    nothing more can start, then regenerates the tables. ``verbose``: prints each item as it
+    starts and ends, under a tqdm bar of the plan's env steps (those of ``campaign status``,
+    read from the running items every ``PROGRESS_SECONDS``).
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose one of local, ray")
@@ -646,7 +648,6 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
     deadline = time.time() + hours * 3600.0
     kill_at = deadline + 120.0
     logs = plan.root / "logs"
-    say = (lambda m: print(m, flush=True)) if verbose else (lambda m: None)
     if backend == "ray":
         from vicesbook.experiments.sweep import import_ray
         ray = import_ray()
@@ -658,12 +659,15 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
         pool = ThreadPoolExecutor(max_workers=max(1, parallel))
         submit = lambda cmd, log: pool.submit(_run_subprocess, cmd, log, kill_at)  # noqa: E731
     running: dict = {}  # handle -> item
+    progress = _Progress(plan, enabled=verbose)  # a tqdm bar; says what starts and ends
+    say = progress.write if verbose else (lambda m: None)
+    refill = True  # what may start changes only when an item ends
     try:
         while True:
             # busy: running item ids, and the run directories being trained
             busy = {it.id for it in running.values()}
             slots = max(1, parallel) - len(running)
-            if slots > 0 and time.time() < deadline:
+            if refill and slots > 0 and time.time() < deadline:
                 for item in next_items(plan, busy, deadline, retry_failed)[:slots]:
                     say(f"start {item.id}")
                     log = str(logs / (item.id.replace("/", "_").replace(":", "_") + ".log"))
@@ -671,15 +675,19 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
                     busy |= {item.run_id, item.id}
             if not running:
                 break
+            progress.update(running.values())
             if backend == "ray":
                 import ray
-                ready, _ = ray.wait(list(running), num_returns=1)
+                ready, _ = ray.wait(list(running), num_returns=1, timeout=PROGRESS_SECONDS)
                 finished = [(h, ray.get(h)) for h in ready]
             else:
-                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                done, _ = wait(list(running), timeout=PROGRESS_SECONDS,
+                               return_when=FIRST_COMPLETED)
                 finished = [(h, h.result()) for h in done]
+            refill = bool(finished)
             for handle, (rc, error) in finished:
                 item = running.pop(handle)
+                progress.finished(item)
                 if rc != 0:
                     say(f"FAILED {item.id}: {error}")
                     _record_failure(plan, item, rc, error)
@@ -688,8 +696,53 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
     finally:
         if backend == "local":
             pool.shutdown(wait=True)
+        progress.close()
     regenerate_tables(plan)
     return status_table(plan)
+
+
+PROGRESS_SECONDS = 30.0  # how often run_campaign's bar reads the running items' step counts
+
+
+class _Progress:
+    """:func:`run_campaign`'s tqdm bar: the env steps of every training item of the plan (the
+    total and the count of ``campaign status``), refreshed from the running items' metrics
+    (``update``, at most every ``PROGRESS_SECONDS``), the running items in its postfix. Only the
+    running items' files are read again; the others' steps are read once, at the start."""
+
+    def __init__(self, plan: Plan, enabled: bool = True) -> None:
+        from tqdm.auto import tqdm
+
+        self.plan, self.enabled = plan, enabled
+        items = training_items(plan)
+        self.steps = {it.id: _env_steps_done(plan, it) for it in items} if enabled else {}
+        total = sum(_phase_steps(plan, it) for it in items) if enabled else 0
+        self.bar = tqdm(total=total, initial=sum(self.steps.values()), unit="step",
+                        desc="campaign env steps", disable=not enabled, mininterval=1.0,
+                        smoothing=0.05, dynamic_ncols=True)
+
+    def _read(self, items) -> None:
+        for item in items:
+            if item.kind != "eval":
+                self.steps[item.id] = _env_steps_done(self.plan, item)
+        self.bar.update(sum(self.steps.values()) - self.bar.n)
+
+    def update(self, running) -> None:
+        if self.enabled:
+            running = list(running)
+            self._read(running)
+            self.bar.set_postfix_str(" ".join(sorted(it.id for it in running)), refresh=True)
+
+    def finished(self, item) -> None:
+        if self.enabled:
+            self._read([item])
+
+    def write(self, message: str) -> None:
+        self.bar.write(message)
+
+    def close(self) -> None:
+        self.update([])
+        self.bar.close()
 
 
 # -- tables -----------------------------------------------------------------------------------
