@@ -706,8 +706,8 @@ PROGRESS_SECONDS = 30.0  # how often run_campaign's bar reads the running items'
 
 class _Progress:
     """:func:`run_campaign`'s tqdm bar: the env steps of every training item of the plan (the
-    total and the count of ``campaign status``), refreshed from the running items' metrics
-    (``update``, at most every ``PROGRESS_SECONDS``), the running items in its postfix. Only the
+    total and the count of ``campaign status``), refreshed from the running items' metrics every
+    ``PROGRESS_SECONDS`` and when an item ends, the running items in its postfix. Only the
     running items' files are read again; the others' steps are read once, at the start."""
 
     def __init__(self, plan: Plan, enabled: bool = True) -> None:
