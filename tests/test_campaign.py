@@ -166,7 +166,7 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
                                 "start eval:phase1/toy/vices/s0:panda",
                                 "done     eval:phase1/toy/vices/s0:panda"]
     bar = err.replace("\r", "\n")
-    assert f"campaign env steps:" in bar  # from where the first run stopped, to the end
+    assert "campaign env steps:" in bar  # from where the first run stopped, to the end
     assert f" {100 * len(part)}/{steps} " in bar and f" {steps}/{steps} " in bar
     resumed = pd.read_csv(run_dir / "metrics.csv")
     full = train("toy", steps=steps, out=tmp_path / "full", workers=0, show_progress=False,
