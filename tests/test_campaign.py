@@ -8,9 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vicesbook.experiments.campaign import (PLAN_PATH, bootstrap_ci, evaluate_condition,
-                                            findings, gate, load_plan, regenerate_tables,
-                                            run_campaign, status_table, work_items)
+from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, bootstrap_ci,
+                                            evaluate_condition, findings, findings_report, gate,
+                                            load_plan, regenerate_tables, run_campaign,
+                                            status_table, work_items)
 from vicesbook.experiments.train import load_checkpoint, train
 
 WALL_CLOCK = ["charts/fps", "charts/rollout_fps"]
@@ -255,11 +256,16 @@ spaces = ["vices"]
     assert claims.loc[1, "verdict"] == "reproduced"  # every episode succeeds (p_early = 0)
     assert claims.loc[2, "verdict"] == "reproduced"
     assert "vices: 1 [1, 1] n=1" in claims.loc[1, "values"]
+    report = (plan.root / "findings.md").read_text()
+    assert "| 1 | toy_early_end | reproduced | toy: vices succeeds |" in report
+    assert "## Claim 1: reproduced\n\nPaper: toy: vices succeeds\n" in report
+    assert "| eval_success, phase1, panda | 1 n=1 |" in report  # one seed: no interval
     # regenerating from the run directories gives the same tables
     before = {n: pd.read_csv(plan.root / f"{n}.csv") for n in ("runs", "findings")}
     regenerate_tables(plan)
     for name, table in before.items():
         pd.testing.assert_frame_equal(table, pd.read_csv(plan.root / f"{name}.csv"))
+    assert (plan.root / "findings.md").read_text() == report
     # a second run has nothing left to do but the failed item, which it leaves alone
     again = run_campaign(hours=0.05, plan=plan, verbose=False)
     assert (again["state"] == status.reset_index()["state"]).all()
@@ -316,6 +322,12 @@ def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
     assert "vices: skipped in this phase (never learned)" in claims.loc[2, "reasons"]
     assert claims.loc[3, "verdict"] == "reproduced"
     assert claims.loc[2, "excluded"] == "vices"
+    report = findings_report(first, *findings(first))
+    assert ("## Claim 2: not reproduced\n\nPaper: toy: phase 2 keeps success\n\n"
+            "Rule: reproduced if ci_low >= 0.\n") in report
+    assert "| success_change, phase2, panda | n=0 (seed 0 never learned) |" in report
+    assert "Why: vices: skipped in this phase (never learned)" in report
+    assert "Why" not in report.split("## Claim 3")[1]  # reproduced: no reasons
     # recorded (skipped.json), the skip outlives a change of the eligibility rule
     assert execute_item(first, "phase2/toy_early_end/vices/s0") == "skipped"
     # the plan gains seed 1, and a rule every run meets (every episode succeeds)
@@ -334,6 +346,21 @@ def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
     assert claims.loc[2, "excluded"] == ""
     row = values[values["claim"] == 2].iloc[0]
     assert (row["required"], row["skipped_seeds"], row["seeds"]) == (1, "0", "1")
+
+
+def test_campaign_findings_prints_the_report(tmp_path, capsys):
+    from vicesbook.__main__ import main
+
+    plan = load_plan(PLAN_PATH, root=tmp_path)
+    assert main(["campaign", "findings", "--root", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert out == findings_report(plan, *findings(plan))
+    assert out.count("| insufficient data |") == 10 and out.count("## Claim ") == 10
+    # every claim names the spaces its rule reads, each with no seeds yet
+    claim_7 = out.split("## Claim 7")[1].split("## Claim 8")[0]
+    assert "| steps_to_level (episode/success 0.5), phase1, panda | n=0 |" in claim_7
+    assert _report_number(354_000) == "354k" and _report_number(float("inf")) == "never"
+    assert _report_number(0.98765) == "0.988" and _report_number(-0.0652) == "-0.0652"
 
 
 def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(tmp_path):
