@@ -359,6 +359,9 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     # every claim names the spaces its rule reads, each with no seeds yet
     claim_7 = out.split("## Claim 7")[1].split("## Claim 8")[0]
     assert "| steps_to_level (episode/success 0.5), phase1, panda | n=0 |" in claim_7
+    # a claim on one space shows that space only, until others have values
+    claim_10 = out.split("## Claim 10")[1]
+    assert "| statistic | vices |\n|---|---|\n| stiffness_rise, phase1, panda | n=0 |" in claim_10
     assert _report_number(354_000) == "354k" and _report_number(float("inf")) == "never"
     assert _report_number(0.98765) == "0.988" and _report_number(-0.0652) == "-0.0652"
 

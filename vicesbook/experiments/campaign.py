@@ -1155,19 +1155,29 @@ def _report_label(row) -> str:
     return f"{label}, {row['phase']}, {row['robot']}"
 
 
+def _claim_spaces(plan: Plan, claim_id) -> set[str]:
+    """The action spaces a claim's conditions name (``spaces``, ``among``, ``space``)."""
+    claim = next(c for c in plan.data.get("claims", []) if c["id"] == claim_id)
+    named: set[str] = set()
+    for cond in claim["conditions"]:
+        named |= set(cond.get("spaces", [])) | set(cond.get("among", []))
+        named |= {cond["space"]} if "space" in cond else set()
+    return named
+
+
 def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> str:
     """The findings as Markdown (``findings.md``, ``campaign findings``): a summary table of
     the verdicts, then per claim the paper's statement, the rule, every statistic the rule
     reads per action space as ``mean [95 % CI] n`` (bootstrap over seeds) and, where the
     verdict is not ``reproduced``, the reasons the rule gives."""
-    spaces = list(plan.data["phase1"]["action_spaces"])
     prov = _provenance(plan)
+    confidence = plan.data.get("findings", {}).get("confidence", 0.95)
     lines = [f"# Findings of the {plan.data.get('name', 'campaign')} campaign", "",
              f"Plan digest {prov['plan_digest']}, tables made by code version "
              f"{prov['tables_code_version']}. Each value: the mean over seeds of one number "
-             f"per run, its percentile-bootstrap {plan.data.get('findings', {}).get('confidence', 0.95):.0%} "
-             "CI over seeds in brackets, n seeds. Verdicts follow the rules written in "
-             "`plan.toml` before the data came in.", "",
+             f"per run, its percentile-bootstrap {confidence:.0%} CI over seeds in brackets, "
+             "n seeds. Verdicts follow the rules written in `plan.toml` before the data came "
+             "in.", "",
              "| claim | task | verdict | paper |", "|---|---|---|---|"]
     lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | {c['paper']} |"
               for _, c in claims.iterrows()]
@@ -1178,6 +1188,10 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
         if rows.empty:
             lines.append("No values yet.")
             continue
+        # the spaces the rule names, and the others where they have values
+        named = _claim_spaces(plan, c["claim"])
+        measured = set(rows.loc[rows["n"] > 0, "action_space"])
+        spaces = [s for s in plan.data["phase1"]["action_spaces"] if s in named | measured]
         lines += ["| statistic | " + " | ".join(spaces) + " |",
                   "|---|" + "---|" * len(spaces)]
         keys = ["statistic", "phase", "robot", "column", "level"]
@@ -1196,7 +1210,9 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
                     cells.append(f"{_report_number(r['mean'])}{ci} n={r['n']}" + _skipped_note(r))
             lines.append(f"| {_report_label(group.iloc[0])} | " + " | ".join(cells) + " |")
         if c["verdict"] != "reproduced" and isinstance(c["reasons"], str) and c["reasons"]:
-            lines += ["", f"Why: {c['reasons']}"]
+            reasons = dict.fromkeys(r for part in c["reasons"].split(" | ")
+                                    for r in part.split("; "))  # once each, in order
+            lines += ["", "Why: " + "; ".join(reasons)]
     return "\n".join(lines) + "\n"
 
 
