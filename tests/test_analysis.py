@@ -175,6 +175,14 @@ def test_find_run_prefers_a_finished_run(tmp_path):
     (root / "runs/phase1/door/vices/s0/done.json").write_text("{}")
     path, label = analysis.find_run(plan, "phase1", "door", "vices")
     assert path.name == "s0" and "finished" in label
+    # among finished runs, the best Panda evaluation first
+    (root / "runs/phase1/door/vices/s1/done.json").write_text("{}")
+    for s, success in (("s0", [0.5, 0.5]), ("s1", [1.0, 0.9])):
+        pd.DataFrame({"success": success}).to_csv(
+            root / f"runs/phase1/door/vices/{s}/eval_panda.csv", index=False)
+    path, label = analysis.find_run(plan, "phase1", "door", "vices")
+    assert path.name == "s1" and label.endswith("finished, Panda evaluation success 0.95")
+    assert analysis.find_run(plan, "phase1", "door", "vices", seed=0)[0].name == "s0"
 
 
 def test_policy_trace_decodes_the_vices_gains():

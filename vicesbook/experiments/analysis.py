@@ -290,10 +290,13 @@ def stiffness_rise(trace: pd.DataFrame, via_points: np.ndarray, window: int = 10
 # -- runs and rollouts -------------------------------------------------------------------------
 def find_run(plan: Plan, phase: str, task: str, space: str, seed: int | None = None
              ) -> tuple[Path, str] | None:
-    """The run directory with a checkpoint for this cell (a finished run first, else the one
-    with the most env steps), with a label saying which; None if there is none."""
+    """The run directory with a checkpoint for this cell, with a label saying which; None if
+    there is none. A finished run goes first, among finished runs the one whose Panda
+    evaluation (``eval_panda.csv``) has the highest mean success, then the one with the most
+    env steps (the lowest seed on a tie)."""
     runs = []
-    for d in sorted((plan.runs_dir / phase / task / space).glob("s*")):
+    for d in sorted((plan.runs_dir / phase / task / space).glob("s*"),
+                    key=lambda p: (len(p.name), p.name)):
         if seed is not None and d.name != f"s{seed}":
             continue
         if not (d / "checkpoint.pt").exists():
@@ -303,12 +306,16 @@ def find_run(plan: Plan, phase: str, task: str, space: str, seed: int | None = N
         if (d / "metrics.csv").exists():
             m = _read_csv(d / "metrics.csv")
             steps = int(m["env_steps"].iloc[-1]) if not m.empty else 0
-        runs.append((done, steps, d))
+        success = math.nan
+        if done and (d / "eval_panda.csv").exists():
+            success = float(_read_csv(d / "eval_panda.csv")["success"].mean())
+        runs.append((done, -math.inf if math.isnan(success) else success, steps, d, success))
     if not runs:
         return None
-    done, steps, d = max(runs, key=lambda r: (r[0], r[1]))
+    done, _, steps, d, success = max(runs, key=lambda r: r[:3])  # first of equals: lowest seed
     state = "finished" if done else "still training (partial checkpoint)"
-    return d, f"{phase}/{task}/{space}/{d.name}: {steps:,} env steps, {state}"
+    evaluated = "" if math.isnan(success) else f", Panda evaluation success {success:.3g}"
+    return d, f"{phase}/{task}/{space}/{d.name}: {steps:,} env steps, {state}{evaluated}"
 
 
 def policy_trace(policy, env, max_steps: int | None = None,
