@@ -11,7 +11,7 @@ import pytest
 from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, bootstrap_ci,
                                             evaluate_condition, findings, findings_report, gate,
                                             load_plan, regenerate_tables, run_campaign,
-                                            status_table, work_items)
+                                            status_summary, status_table, work_items)
 from vicesbook.experiments.train import load_checkpoint, train
 
 WALL_CLOCK = ["charts/fps", "charts/rollout_fps"]
@@ -79,6 +79,19 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
     assert set(status["state"]) == {"pending", "blocked", "skipped"}
     skipped = status[status["state"] == "skipped"]  # only joint-space policies on the UR5e
     assert set(skipped["robot"]) == {"ur5e"} and skipped["note"].str.contains("6-joint").all()
+    # per phase and task, in plan order (the wiping proof goes first): 8 spaces x 3 seeds, each
+    # evaluated on 7 arms but the 4 joint spaces' 3 seeds on the 6-joint UR5e
+    summary = status_summary(status).set_index(["phase", "task"])
+    assert list(summary.index) == [("phase1", "wiping"), ("phase1", "path_following"),
+                                   ("phase1", "door"), ("ablation", "door"),
+                                   ("ablation", "wiping"), ("phase2", "path_following")]
+    assert summary.loc[("phase1", "door")].to_dict() == {
+        "runs": "0/24", "evaluations": "0/156", "skipped": 12, "in_progress": 0, "failed": 0,
+        "env_steps_M": "0.00/24.00", "hours_at_1_run": "{:.1f}".format(
+            status[(status["phase"] == "phase1") & (status["task"] == "door")]["eta_h"].sum())}
+    assert summary.loc[("phase2", "path_following"), "runs"] == "0/24"
+    assert summary.loc[("phase2", "path_following"), "env_steps_M"] == "0.00/12.00"
+    assert summary.loc[("ablation", "wiping"), "evaluations"] == "0/6"
 
 
 def test_bootstrap_ci_on_constructed_numbers():

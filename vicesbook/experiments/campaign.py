@@ -481,6 +481,28 @@ def status_table(plan: Plan | None = None) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def status_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Per phase and task (plan order): runs and evaluations done of those to do (skipped
+    items, never learned or not applicable, left out of both and counted apart), runs in
+    progress (running or partial), failed items, env steps done of planned (millions, as in
+    :func:`format_status`) and the remaining hours at one run at a time."""
+    rows = []
+    for (phase, task), g in table.groupby(["phase", "task"], sort=False):
+        done, skipped = g["state"] == "done", g["state"] == "skipped"
+        train = g["kind"] != "eval"
+        rows.append({"phase": phase, "task": task,
+                     "runs": f"{int((done & train).sum())}/{int((~skipped & train).sum())}",
+                     "evaluations": f"{int((done & ~train).sum())}/"
+                                    f"{int((~skipped & ~train).sum())}",
+                     "skipped": int(skipped.sum()),
+                     "in_progress": int((g["state"].isin(["running", "partial"]) & train).sum()),
+                     "failed": int((g["state"] == "failed").sum()),
+                     "env_steps_M": f"{g.loc[train, 'env_steps'].sum() / 1e6:.2f}/"
+                                    f"{g.loc[train, 'env_steps_planned'].sum() / 1e6:.2f}",
+                     "hours_at_1_run": f"{g['eta_h'].sum():.1f}"})
+    return pd.DataFrame(rows)
+
+
 def format_status(table: pd.DataFrame, parallel: int = 1) -> str:
     counts = table["state"].value_counts()
     train = table[table["kind"] != "eval"]
@@ -489,7 +511,7 @@ def format_status(table: pd.DataFrame, parallel: int = 1) -> str:
              f" planned (phase-2 runs skipped as never learned count as planned)",
              f"ETA: {table['eta_h'].sum() / max(parallel, 1):.1f} h of remaining work at "
              f"{parallel} run(s) at a time (measured samples/s, plan estimates where unmeasured)",
-             ""]
+             "", status_summary(table).to_string(index=False), ""]
     show = table.drop(columns=["kind"]).copy()
     show["eta_h"] = show["eta_h"].map(lambda x: f"{x:.2f}")
     lines.append(show.to_string(index=False))
