@@ -377,6 +377,7 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     assert "| statistic | vices |\n|---|---|\n| stiffness_rise, phase1, panda | n=0 |" in claim_10
     assert _report_number(354_000) == "354k" and _report_number(float("inf")) == "never"
     assert _report_number(0.98765) == "0.988" and _report_number(-0.0652) == "-0.0652"
+    assert _report_number(9.19e-11) == "0" and _report_number(-0.000175) == "-0.000175"
 
 
 def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(tmp_path):

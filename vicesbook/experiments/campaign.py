@@ -1160,9 +1160,12 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _report_number(x: float) -> str:
-    """3 significant digits; env-step counts (>= 1000) in thousands; inf as 'never'."""
+    """3 significant digits; env-step counts (>= 1000) in thousands; inf as 'never'; below
+    1e-6 in magnitude as 0 (a closed door's success is ~1e-10, not a value to read)."""
     if math.isinf(x):
         return "never"
+    if abs(x) < 1e-6:
+        return "0"
     if abs(x) >= 1000:
         return f"{x / 1000:.0f}k"
     return f"{x:.3g}"
