@@ -175,14 +175,17 @@ def test_find_run_prefers_a_finished_run(tmp_path):
     (root / "runs/phase1/door/vices/s0/done.json").write_text("{}")
     path, label = analysis.find_run(plan, "phase1", "door", "vices")
     assert path.name == "s0" and "finished" in label
-    # among finished runs, the best Panda evaluation first
+    # both finished: the more env steps (s1: 12,000), while neither is evaluated ...
     (root / "runs/phase1/door/vices/s1/done.json").write_text("{}")
-    for s, success in (("s0", [0.5, 0.5]), ("s1", [1.0, 0.9])):
+    (root / "runs/phase1/door/vices/s0/eval_panda.csv").write_text("")  # empty: not evaluated
+    assert analysis.find_run(plan, "phase1", "door", "vices")[0].name == "s1"
+    # ... but the best Panda evaluation before the env steps
+    for s, success in (("s0", [1.0, 0.9]), ("s1", [0.5, 0.5])):
         pd.DataFrame({"success": success}).to_csv(
             root / f"runs/phase1/door/vices/{s}/eval_panda.csv", index=False)
     path, label = analysis.find_run(plan, "phase1", "door", "vices")
-    assert path.name == "s1" and label.endswith("finished, Panda evaluation success 0.95")
-    assert analysis.find_run(plan, "phase1", "door", "vices", seed=0)[0].name == "s0"
+    assert path.name == "s0" and label.endswith("finished, Panda evaluation success 0.95")
+    assert analysis.find_run(plan, "phase1", "door", "vices", seed=1)[0].name == "s1"
 
 
 def test_policy_trace_decodes_the_vices_gains():

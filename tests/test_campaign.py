@@ -86,8 +86,8 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
                                    ("phase1", "door"), ("ablation", "door"),
                                    ("ablation", "wiping"), ("phase2", "path_following")]
     assert summary.loc[("phase1", "door")].to_dict() == {
-        "runs": "0/24", "evaluations": "0/156", "skipped": 12, "in_progress": 0, "failed": 0,
-        "env_steps_M": "0.00/24.00", "hours_at_1_run": "{:.1f}".format(
+        "runs": "0/24", "evaluations": "0/156", "skipped_runs": 0, "skipped_evaluations": 12,
+        "in_progress": 0, "failed": 0, "env_steps_M": "0.00/24.00", "hours_at_1_run": "{:.1f}".format(
             status[(status["phase"] == "phase1") & (status["task"] == "door")]["eta_h"].sum())}
     assert summary.loc[("phase2", "path_following"), "runs"] == "0/24"
     assert summary.loc[("phase2", "path_following"), "env_steps_M"] == "0.00/12.00"
@@ -341,6 +341,10 @@ def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
     assert "| success_change, phase2, panda | n=0 (seed 0 never learned) |" in report
     assert "Why: vices: skipped in this phase (never learned)" in report
     assert "Why" not in report.split("## Claim 3")[1]  # reproduced: no reasons
+    # the same report from the tables as written (CSV: "" reads NaN, a lone seed an integer)
+    regenerate_tables(first)
+    assert findings_report(first, pd.read_csv(first.root / "findings.csv"),
+                           pd.read_csv(first.root / "findings_values.csv")) == report
     # recorded (skipped.json), the skip outlives a change of the eligibility rule
     assert execute_item(first, "phase2/toy_early_end/vices/s0") == "skipped"
     # the plan gains seed 1, and a rule every run meets (every episode succeeds)
@@ -375,9 +379,11 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     # a claim on one space shows that space only, until others have values
     claim_10 = out.split("## Claim 10")[1]
     assert "| statistic | vices |\n|---|---|\n| stiffness_rise, phase1, panda | n=0 |" in claim_10
-    assert _report_number(354_000) == "354k" and _report_number(float("inf")) == "never"
     assert _report_number(0.98765) == "0.988" and _report_number(-0.0652) == "-0.0652"
     assert _report_number(9.19e-11) == "0" and _report_number(-0.000175) == "-0.000175"
+    assert _report_number(354_000, steps=True) == "354k"
+    assert _report_number(float("inf"), steps=True) == "never"
+    assert _report_number(1234.5) == "1234" and _report_number(999.6) == "1000"
 
 
 def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(tmp_path):

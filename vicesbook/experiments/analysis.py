@@ -307,8 +307,10 @@ def find_run(plan: Plan, phase: str, task: str, space: str, seed: int | None = N
             m = _read_csv(d / "metrics.csv")
             steps = int(m["env_steps"].iloc[-1]) if not m.empty else 0
         success = math.nan
-        if done and (d / "eval_panda.csv").exists():
-            success = float(_read_csv(d / "eval_panda.csv")["success"].mean())
+        eval_file = d / "eval_panda.csv"
+        evaluation = _read_csv(eval_file) if done and eval_file.exists() else pd.DataFrame()
+        if "success" in evaluation and evaluation["success"].notna().any():
+            success = float(evaluation["success"].mean())
         runs.append((done, -math.inf if math.isnan(success) else success, steps, d, success))
     if not runs:
         return None

@@ -482,23 +482,26 @@ def status_table(plan: Plan | None = None) -> pd.DataFrame:
 
 
 def status_summary(table: pd.DataFrame) -> pd.DataFrame:
-    """Per phase and task (plan order): runs and evaluations done of those to do (skipped
-    items, never learned or not applicable, left out of both and counted apart), runs in
-    progress (running or partial), failed items, env steps done of planned (millions, as in
-    :func:`format_status`) and the remaining hours at one run at a time."""
+    """Per phase and task (plan order): runs and evaluations done of those to do, and those
+    skipped (runs: never learned; evaluations: of a skipped run, or not applicable), which
+    need no work and are left out of the counts to do and of the env steps planned; runs in
+    progress (running or partial), failed items, env steps done of planned (millions) and the
+    remaining hours at one run at a time."""
     rows = []
     for (phase, task), g in table.groupby(["phase", "task"], sort=False):
         done, skipped = g["state"] == "done", g["state"] == "skipped"
         train = g["kind"] != "eval"
+        todo = train & ~skipped
         rows.append({"phase": phase, "task": task,
-                     "runs": f"{int((done & train).sum())}/{int((~skipped & train).sum())}",
+                     "runs": f"{int((done & train).sum())}/{int(todo.sum())}",
                      "evaluations": f"{int((done & ~train).sum())}/"
                                     f"{int((~skipped & ~train).sum())}",
-                     "skipped": int(skipped.sum()),
+                     "skipped_runs": int((skipped & train).sum()),
+                     "skipped_evaluations": int((skipped & ~train).sum()),
                      "in_progress": int((g["state"].isin(["running", "partial"]) & train).sum()),
                      "failed": int((g["state"] == "failed").sum()),
                      "env_steps_M": f"{g.loc[train, 'env_steps'].sum() / 1e6:.2f}/"
-                                    f"{g.loc[train, 'env_steps_planned'].sum() / 1e6:.2f}",
+                                    f"{g.loc[todo, 'env_steps_planned'].sum() / 1e6:.2f}",
                      "hours_at_1_run": f"{g['eta_h'].sum():.1f}"})
     return pd.DataFrame(rows)
 
@@ -1021,6 +1024,10 @@ IF_SKIPPED = ("fails", "holds")
 
 def _skipped_note(summary: dict) -> str:
     seeds = summary.get("skipped_seeds", "")
+    # read back from findings_values.csv, "" is NaN and a lone seed an integer
+    if isinstance(seeds, (int, float, np.integer, np.floating)):
+        seeds = "" if math.isnan(seeds) else str(int(seeds))
+    seeds = seeds or ""
     if not seeds:
         return ""
     return f" (seed{'s' if ' ' in seeds else ''} {seeds} never learned)"
@@ -1159,16 +1166,17 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     return pd.DataFrame(claim_rows), values
 
 
-def _report_number(x: float) -> str:
-    """3 significant digits; env-step counts (>= 1000) in thousands; inf as 'never'; below
-    1e-6 in magnitude as 0 (a closed door's success is ~1e-10, not a value to read)."""
+def _report_number(x: float, steps: bool = False) -> str:
+    """3 significant digits (whole numbers from 1000 on); env-step counts (``steps``) in
+    thousands and inf as 'never'; below 1e-6 in magnitude as 0 (a closed door's success is
+    ~1e-10, not a value to read)."""
     if math.isinf(x):
-        return "never"
+        return "never" if steps else f"{x}"
     if abs(x) < 1e-6:
         return "0"
-    if abs(x) >= 1000:
+    if steps:
         return f"{x / 1000:.0f}k"
-    return f"{x:.3g}"
+    return f"{x:.0f}" if abs(x) >= 999.5 else f"{x:.3g}"  # never 1e+03
 
 
 def _report_label(row) -> str:
@@ -1177,7 +1185,8 @@ def _report_label(row) -> str:
     if isinstance(row.get("column"), str):
         level = f" {_report_number(row['level'])}" if pd.notna(row.get("level")) else ""
         label += f" ({row['column']}{level})"
-    return f"{label}, {row['phase']}, {row['robot']}"
+    robot = "panda - sawyer" if row["statistic"] == "transfer_drop" else row["robot"]
+    return f"{label}, {row['phase']}, {robot}"
 
 
 def _claim_spaces(plan: Plan, claim_id) -> set[str]:
@@ -1208,7 +1217,7 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
               for _, c in claims.iterrows()]
     for _, c in claims.iterrows():
         lines += ["", f"## Claim {c['claim']}: {c['verdict']}", "", f"Paper: {c['paper']}", "",
-                  f"Rule: {c['rule']}.", ""]
+                  f"Rule: {c['rule'].rstrip('.')}.", ""]
         rows = values[values["claim"] == c["claim"]] if not values.empty else values
         if rows.empty:
             lines.append("No values yet.")
@@ -1222,6 +1231,7 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
         keys = ["statistic", "phase", "robot", "column", "level"]
         for _, group in rows.groupby(keys, dropna=False, sort=False):
             by_space = {r["action_space"]: r for _, r in group.iterrows()}
+            steps = group.iloc[0]["statistic"] == "steps_to_level"
             cells = []
             for space in spaces:
                 r = by_space.get(space)
@@ -1230,9 +1240,10 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
                 elif not r["n"]:
                     cells.append("n=0" + _skipped_note(r))
                 else:
-                    ci = (f" [{_report_number(r['ci_low'])}, {_report_number(r['ci_high'])}]"
-                          if r["n"] > 1 else "")
-                    cells.append(f"{_report_number(r['mean'])}{ci} n={r['n']}" + _skipped_note(r))
+                    low, high = (_report_number(r[k], steps) for k in ("ci_low", "ci_high"))
+                    ci = f" [{low}, {high}]" if r["n"] > 1 else ""
+                    cells.append(f"{_report_number(r['mean'], steps)}{ci} n={int(r['n'])}"
+                                 + _skipped_note(r))
             lines.append(f"| {_report_label(group.iloc[0])} | " + " | ".join(cells) + " |")
         if c["verdict"] != "reproduced" and isinstance(c["reasons"], str) and c["reasons"]:
             reasons = dict.fromkeys(r for part in c["reasons"].split(" | ")
