@@ -156,6 +156,13 @@ def test_load_campaign_tables_rebuilds_when_stale_and_reads_fresh_csvs(tmp_path)
     regenerate_tables(load_plan(root / "plan.toml", root))
     assert analysis.tables_are_fresh(root)
     assert analysis.load_campaign_tables(root).source == "csv"
+    # findings written by older code, without the provisional verdict, are rebuilt
+    findings_csv = root / "findings.csv"
+    pd.read_csv(findings_csv).drop(columns="provisional").to_csv(findings_csv, index=False)
+    assert analysis.tables_are_fresh(root)
+    tables = analysis.load_campaign_tables(root)
+    assert tables.source == "runs" and "provisional" in tables.findings
+    assert "provisional" not in analysis.load_campaign_tables(root, rebuild=False).findings
     metrics = root / "runs/phase1/door/vices/s0/metrics.csv"
     later = (root / "curves.csv").stat().st_mtime + 10
     os.utime(metrics, (later, later))  # the run moved on after the tables were written
@@ -213,4 +220,11 @@ def test_plot_findings_draws_one_panel_per_claim_and_says_when_there_is_no_data(
     assert len(shown) == 3
     assert [len(ax.patches) for ax in shown] == [2, 0, 1]
     assert any(t.get_text() == "no data yet" for t in shown[1].texts)
+    assert shown[1].get_title() == "claim 2: insufficient data"  # no verdict so far either
+    # a claim short of seeds that leans one way says so under its verdict
+    leaning = claims.assign(provisional=["reproduced", "not reproduced", "not reproduced"])
+    fig = analysis.plot_findings(leaning, values, columns=2)
+    assert [ax.get_title() for ax in fig.axes if ax.get_visible()] == [
+        "claim 1: reproduced", "claim 2: insufficient data\n(so far: not reproduced)",
+        "claim 3: not reproduced"]
     np.testing.assert_allclose([p.get_height() for p in shown[0].patches], [0.98, 0.2])

@@ -270,7 +270,8 @@ spaces = ["vices"]
     assert claims.loc[2, "verdict"] == "reproduced"
     assert "vices: 1 [1, 1] n=1" in claims.loc[1, "values"]
     report = (plan.root / "findings.md").read_text()
-    assert "| 1 | toy_early_end | reproduced | toy: vices succeeds |" in report
+    assert "| 1 | toy_early_end | reproduced | reproduced | toy: vices succeeds |" in report
+    assert "So far" not in report  # every claim has its seeds: nothing provisional
     assert "## Claim 1: reproduced\n\nPaper: toy: vices succeeds\n" in report
     assert "| eval_success, phase1, panda | 1 n=1 |" in report  # one seed: no interval
     # regenerating from the run directories gives the same tables
@@ -279,6 +280,27 @@ spaces = ["vices"]
     for name, table in before.items():
         pd.testing.assert_frame_equal(table, pd.read_csv(plan.root / f"{name}.csv"))
     assert (plan.root / "findings.md").read_text() == report
+    # the same data under a plan that wants 3 seeds (a bar claim 1 cannot clear): both claims
+    # lack seeds, and the rule on the one seed in hand says where each leans
+    strict = tmp_path / "strict.toml"
+    strict.write_text((tmp_path / "plan.toml").read_text().replace(
+        "min_seeds = 1", "min_seeds = 3").replace("value = 0.9", "value = 1.01"))
+    claims, _ = findings(load_plan(strict, root=tmp_path))
+    claims = claims.set_index("claim")
+    assert list(claims["verdict"]) == ["insufficient data"] * 2
+    assert list(claims["provisional"]) == ["not reproduced", "reproduced"]
+    assert claims.loc[1, "reasons"] == "vices: n=1 < 3"
+    assert claims.loc[1, "provisional_reasons"] == "vices: eval_success ci_low 1 < 1.01"
+    assert claims.loc[2, "provisional_reasons"] == ""
+    report = findings_report(load_plan(strict, root=tmp_path), claims.reset_index(),
+                             findings(load_plan(strict, root=tmp_path))[1])
+    assert "| 1 | toy_early_end | insufficient data | not reproduced | toy: vices" in report
+    claim_1 = report.split("## Claim 2")[0].split("## Claim 1")[1]
+    assert ("So far (the seeds in hand, one per space is enough): not reproduced.\n"
+            in claim_1)
+    assert ("Why: vices: n=1 < 3\n\nWhy, so far: vices: eval_success ci_low 1 < 1.01"
+            in claim_1)
+    assert "Why, so far" not in report.split("## Claim 2")[1]  # leans reproduced: no reasons
     # a second run has nothing left to do but the failed item, which it leaves alone
     again = run_campaign(hours=0.05, plan=plan, verbose=False)
     assert (again["state"] == status.reset_index()["state"]).all()
@@ -372,7 +394,8 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     assert main(["campaign", "findings", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert out == findings_report(plan, *findings(plan))
-    assert out.count("| insufficient data |") == 10 and out.count("## Claim ") == 10
+    assert out.count("| insufficient data | insufficient data |") == 10  # and so far too
+    assert out.count("## Claim ") == 10
     # every claim names the spaces its rule reads, each with no seeds yet
     claim_7 = out.split("## Claim 7")[1].split("## Claim 8")[0]
     assert "| steps_to_level (episode/success 0.5), phase1, panda | n=0 |" in claim_7

@@ -95,8 +95,9 @@ def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = 
                          ) -> CampaignTables:
     """The campaign's five tables, from ``root`` (default ``data/campaign``).
 
-    ``rebuild``: None reads the CSVs if :func:`tables_are_fresh`, else rebuilds them in memory
-    from the run directories (the same functions ``campaign tables`` uses, nothing written);
+    ``rebuild``: None reads the CSVs if :func:`tables_are_fresh` (and the findings have their
+    ``provisional`` column), else rebuilds them in memory from the run directories (the same
+    functions ``campaign tables`` uses, nothing written);
     True always rebuilds; False always reads the CSVs (error if one is missing). The
     environment variable ``VICESBOOK_CAMPAIGN`` names another campaign folder (a copy, or a
     cluster's results) for the notebooks.
@@ -104,11 +105,14 @@ def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = 
     from vicesbook.experiments import campaign
     root = Path(root or os.environ.get("VICESBOOK_CAMPAIGN") or CAMPAIGN_DIR)
     plan = load_plan(root / "plan.toml", root)
+    told = rebuild
     if rebuild is None:
         rebuild = not tables_are_fresh(root)
     if not rebuild:
         t = {name: _read_csv(root / f"{name}.csv") for name in TABLES}
-        return CampaignTables(**t, plan=plan, source="csv")
+        # findings written by code older than the provisional verdict: rebuild unless told not to
+        if told is False or t["findings"].empty or "provisional" in t["findings"]:
+            return CampaignTables(**t, plan=plan, source="csv")
     claims, values = campaign.findings(plan)
     return CampaignTables(campaign.runs_table(plan), campaign.curves_table(plan),
                           campaign.evaluations_table(plan), claims, values, plan, "runs")
@@ -420,7 +424,8 @@ def plot_curves(ci: pd.DataFrame, ylabel: str, tasks: Iterable[str] = TASKS, x: 
 def plot_findings(claims: pd.DataFrame, values: pd.DataFrame, columns: int = 5):
     """One small figure per claim of the campaign's findings: the claim's statistic per action
     space (mean over seeds, bootstrap 95 % CI as error bars, n seeds under each bar), titled
-    with the claim's number and verdict; a claim without data says so. Returns the figure."""
+    with the claim's number and verdict (and, while it lacks seeds, its verdict so far); a
+    claim without data says so. Returns the figure."""
     import matplotlib.pyplot as plt
 
     rows = math.ceil(len(claims) / columns)
@@ -430,7 +435,10 @@ def plot_findings(claims: pd.DataFrame, values: pd.DataFrame, columns: int = 5):
         v = values[(values["claim"] == claim["claim"]) & (values["n"] > 0)]
         v = v.drop_duplicates(["action_space", "statistic", "robot"])
         v = v[v["statistic"] == claim["statistic"]] if (v["statistic"] == claim["statistic"]).any() else v
-        ax.set_title(f"claim {claim['claim']}: {claim['verdict']}", fontsize=9)
+        so_far = claim.get("provisional", claim["verdict"])
+        ax.set_title(f"claim {claim['claim']}: {claim['verdict']}"
+                     + (f"\n(so far: {so_far})" if so_far != claim["verdict"] else ""),
+                     fontsize=9)
         ax.set_ylabel(str(claim["statistic"]), fontsize=8)
         if v.empty:
             ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes)

@@ -1096,9 +1096,64 @@ def evaluate_condition(cond: dict, summaries: dict[str, dict], min_seeds: int,
     raise ValueError(f"unknown condition kind {kind!r}; choose one of above, below, best, any")
 
 
+def _claim_verdict(data: _Data, claim: dict, cache: dict, min_seeds: int,
+                   provisional: bool = False) -> tuple[str, list[str], set[str]]:
+    """``(verdict, reasons, excluded spaces)`` of one claim by its plan rule, with at least
+    ``min_seeds`` seeds per space (phase 2: less the seeds skipped as never learned). With
+    ``provisional``, one seed per space is enough: the verdict the rule gives on the seeds
+    finished so far."""
+    verdicts, reasons, excluded_all = [], [], set()
+
+    def summaries_for(cond, spaces):
+        out = {sp: _space_summary(data, cond, claim, sp, cache) for sp in spaces}
+        return {sp: {**s, "required": 1} for sp, s in out.items()} if provisional else out
+
+    for cond in claim["conditions"]:
+        if cond["kind"] == "any":
+            per_space = []
+            for space in cond["spaces"]:
+                subs = []
+                for sub in cond["of"]:
+                    ex = {space} if _excluded(data, claim, sub, space) else set()
+                    excluded_all |= ex
+                    subs.append(evaluate_condition(
+                        {"if_skipped": cond.get("if_skipped", "fails"), **sub,
+                         "spaces": [space]},
+                        summaries_for(sub, [space]), min_seeds, ex))
+                if any(v is True for v, _ in subs):
+                    per_space.append((True, ""))
+                elif any(v is None for v, _ in subs):
+                    per_space.append((None, "; ".join(r for v, r in subs if v is None)))
+                else:
+                    per_space.append((False, " and ".join(r for _, r in subs)))
+            v = (None if any(x is None for x, _ in per_space) else
+                 all(x for x, _ in per_space))
+            why = "; ".join(r for x, r in per_space if x is not True)
+        else:
+            spaces = cond.get("spaces") or cond.get("among")
+            ex = {s for s in spaces if _excluded(data, claim, cond, s)}
+            excluded_all |= ex
+            v, why = evaluate_condition(cond, summaries_for(cond, spaces), min_seeds, ex)
+        verdicts.append(v)
+        if why:
+            reasons.append(why)
+    if any(v is None for v in verdicts):
+        verdict = "insufficient data"
+    elif all(verdicts):
+        verdict = "reproduced"
+    else:
+        verdict = "not reproduced"
+    return verdict, reasons, excluded_all
+
+
 def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``(claims, values)``: one row per claim with its verdict by the plan's rule, and the
-    per-space values (mean, bootstrap CI over seeds, n) behind it."""
+    per-space values (mean, bootstrap CI over seeds, n) behind it.
+
+    While a claim lacks seeds (``insufficient data``), its ``provisional`` verdict is what the
+    same rule gives on the seeds finished so far (one per space is enough; still
+    ``insufficient data`` where a space has none), with its ``provisional_reasons``: where
+    the claim leans, not a result. Once the seeds are in, it equals ``verdict``."""
     plan = plan or load_plan()
     data = _Data(plan)
     min_seeds = int(plan.data.get("findings", {}).get("min_seeds", 3))
@@ -1106,46 +1161,15 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     claim_rows, value_rows = [], []
     for claim in plan.data.get("claims", []):
         cache: dict = {}
-        verdicts, reasons, excluded_all = [], [], set()
+        verdict, reasons, excluded_all = _claim_verdict(data, claim, cache, min_seeds)
+        # the same rule on the seeds in hand (one is enough) while min_seeds are not all in
+        provisional, provisional_reasons, _ = (
+            (verdict, reasons, excluded_all) if verdict != "insufficient data" else
+            _claim_verdict(data, claim, cache, 1, provisional=True))
 
         def summaries_for(cond, spaces):
             return {sp: _space_summary(data, cond, claim, sp, cache) for sp in spaces}
 
-        for cond in claim["conditions"]:
-            if cond["kind"] == "any":
-                per_space = []
-                for space in cond["spaces"]:
-                    subs = []
-                    for sub in cond["of"]:
-                        ex = {space} if _excluded(data, claim, sub, space) else set()
-                        excluded_all |= ex
-                        subs.append(evaluate_condition(
-                            {"if_skipped": cond.get("if_skipped", "fails"), **sub,
-                             "spaces": [space]},
-                            summaries_for(sub, [space]), min_seeds, ex))
-                    if any(v is True for v, _ in subs):
-                        per_space.append((True, ""))
-                    elif any(v is None for v, _ in subs):
-                        per_space.append((None, "; ".join(r for v, r in subs if v is None)))
-                    else:
-                        per_space.append((False, " and ".join(r for _, r in subs)))
-                v = (None if any(x is None for x, _ in per_space) else
-                     all(x for x, _ in per_space))
-                why = "; ".join(r for x, r in per_space if x is not True)
-            else:
-                spaces = cond.get("spaces") or cond.get("among")
-                ex = {s for s in spaces if _excluded(data, claim, cond, s)}
-                excluded_all |= ex
-                v, why = evaluate_condition(cond, summaries_for(cond, spaces), min_seeds, ex)
-            verdicts.append(v)
-            if why:
-                reasons.append(why)
-        if any(v is None for v in verdicts):
-            verdict = "insufficient data"
-        elif all(verdicts):
-            verdict = "reproduced"
-        else:
-            verdict = "not reproduced"
         main = {"statistic": claim["statistic"], "robot": claim.get("robot", "panda"),
                 **{k: claim[k] for k in ("column", "level", "window") if k in claim}}
         shown = summaries_for(main, spaces_all)
@@ -1159,6 +1183,8 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
             "paper": claim["statement"], "rule": claim["rule"], "verdict": verdict,
             "reasons": " | ".join(reasons),
             "excluded": " ".join(sorted(excluded_all)),
+            "provisional": provisional,
+            "provisional_reasons": " | ".join(provisional_reasons),
         })
     values = pd.DataFrame(value_rows).drop_duplicates(
         subset=["claim", "statistic", "phase", "task", "action_space", "robot", "column",
@@ -1212,12 +1238,20 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
              f"per run, its percentile-bootstrap {confidence:.0%} CI over seeds in brackets, "
              "n seeds. Verdicts follow the rules written in `plan.toml` before the data came "
              "in.", "",
-             "| claim | task | verdict | paper |", "|---|---|---|---|"]
-    lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | {c['paper']} |"
+             "The column *so far* is the verdict the same rule gives on the seeds finished so "
+             "far (one per space is enough), while a claim lacks seeds: where it leans, not a "
+             "result.", "",
+             "| claim | task | verdict | so far | paper |", "|---|---|---|---|---|"]
+    lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | "
+              f"{c.get('provisional', c['verdict'])} | {c['paper']} |"
               for _, c in claims.iterrows()]
     for _, c in claims.iterrows():
         lines += ["", f"## Claim {c['claim']}: {c['verdict']}", "", f"Paper: {c['paper']}", "",
                   f"Rule: {c['rule'].rstrip('.')}.", ""]
+        provisional = c.get("provisional", c["verdict"])
+        if provisional != c["verdict"] or c["verdict"] == "insufficient data":
+            lines += [f"So far (the seeds in hand, one per space is enough): {provisional}.",
+                      ""]
         rows = values[values["claim"] == c["claim"]] if not values.empty else values
         if rows.empty:
             lines.append("No values yet.")
@@ -1245,11 +1279,20 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
                     cells.append(f"{_report_number(r['mean'], steps)}{ci} n={int(r['n'])}"
                                  + _skipped_note(r))
             lines.append(f"| {_report_label(group.iloc[0])} | " + " | ".join(cells) + " |")
-        if c["verdict"] != "reproduced" and isinstance(c["reasons"], str) and c["reasons"]:
-            reasons = dict.fromkeys(r for part in c["reasons"].split(" | ")
-                                    for r in part.split("; "))  # once each, in order
-            lines += ["", "Why: " + "; ".join(reasons)]
+        if c["verdict"] != "reproduced":
+            lines += _report_reasons("Why", c["reasons"])
+        if c["verdict"] == "insufficient data" and provisional != "reproduced":
+            lines += _report_reasons("Why, so far", c.get("provisional_reasons"))
     return "\n".join(lines) + "\n"
+
+
+def _report_reasons(title: str, reasons) -> list[str]:
+    """A report's reasons line, each reason once in order; none for an empty (or, read back
+    from CSV, NaN) field."""
+    if not isinstance(reasons, str) or not reasons:
+        return []
+    once = dict.fromkeys(r for part in reasons.split(" | ") for r in part.split("; "))
+    return ["", f"{title}: " + "; ".join(once)]
 
 
 # -- command line -----------------------------------------------------------------------------
