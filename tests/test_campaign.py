@@ -301,6 +301,13 @@ spaces = ["vices"]
     assert ("Why: vices: n=1 < 3\n\nWhy, so far: vices: eval_success ci_low 1 < 1.01"
             in claim_1)
     assert "Why, so far" not in report.split("## Claim 2")[1]  # leans reproduced: no reasons
+    # a findings table from code older than the provisional verdict claims none
+    old = findings_report(load_plan(strict, root=tmp_path),
+                          claims.reset_index().drop(columns=["provisional",
+                                                             "provisional_reasons"]),
+                          findings(load_plan(strict, root=tmp_path))[1])
+    assert "| 1 | toy_early_end | insufficient data | - | toy: vices" in old
+    assert "So far" not in old and "Why, so far" not in old
     # a second run has nothing left to do but the failed item, which it leaves alone
     again = run_campaign(hours=0.05, plan=plan, verbose=False)
     assert (again["state"] == status.reset_index()["state"]).all()
