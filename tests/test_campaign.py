@@ -144,6 +144,16 @@ def test_verdict_rules_on_constructed_per_seed_values():
     # insufficient data goes first, even where another space already fails
     ok, why = evaluate_condition({**above, "spaces": ["ee_medium", "short"]}, s, 3)
     assert ok is None and why == "short: n=2 < 3"
+    # the reasons name every space short of seeds, or every space that fails, in rule order
+    s["single"] = summ([0.5])
+    assert evaluate_condition({**above, "spaces": ["single", "vices", "short"]}, s, 3) == (
+        None, "single: n=1 < 3; short: n=2 < 3")
+    assert evaluate_condition({**best, "among": ["missing", "vices", "short"]}, s, 3) == (
+        None, "missing: n=0 < 3; short: n=2 < 3")
+    ok, why = evaluate_condition({**above, "spaces": ["ee_low", "vices", "ee_medium"]}, s, 3)
+    assert ok is False and why == (f"ee_low: eval_success ci_low {s['ee_low']['ci_low']:.4g} "
+                                   f"< 0.95; ee_medium: eval_success ci_low "
+                                   f"{s['ee_medium']['ci_low']:.4g} < 0.95")
 
 
 TOY_BODY = """

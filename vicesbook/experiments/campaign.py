@@ -1061,27 +1061,25 @@ def evaluate_condition(cond: dict, summaries: dict[str, dict], min_seeds: int,
     if kind in ("above", "below"):
         bound, value = cond.get("bound", "mean"), float(cond["value"])
         named = [sp for sp in cond["spaces"] if sp not in excluded]
-        for space in named:  # insufficient data first, as the plan's rule reads
-            n, need = _needed(summaries.get(space), min_seeds)
-            if n < need:
-                return None, f"{space}: n={n} < {need}"
+        short = [f"{space}: n={n} < {need}" for space in named
+                 for n, need in [_needed(summaries.get(space), min_seeds)] if n < need]
+        if short:  # insufficient data first, as the plan's rule reads; every space short
+            return None, "; ".join(short)
         skipped = [sp for sp in cond["spaces"] if sp in excluded]
         if skipped and if_skipped == "fails":
             return False, (f"{', '.join(skipped)}: skipped in this phase (never learned), no "
                            f"{cond['statistic']}")
-        for space in named:
-            x = summaries[space][bound]
-            ok = x >= value if kind == "above" else x < value
-            if not ok:
-                return False, (f"{space}: {cond['statistic']} {bound} {x:.4g} "
-                               f"{'<' if kind == 'above' else '>='} {value:g}")
-        return True, ""
+        failed = [f"{space}: {cond['statistic']} {bound} {x:.4g} "
+                  f"{'<' if kind == 'above' else '>='} {value:g}" for space in named
+                  for x in [summaries[space][bound]]
+                  if not (x >= value if kind == "above" else x < value)]
+        return (False, "; ".join(failed)) if failed else (True, "")  # every space that fails
     if kind == "best":
         space, among = cond["space"], [a for a in cond["among"] if a not in excluded]
-        for a in among:
-            n, need = _needed(summaries.get(a), min_seeds)
-            if n < need:
-                return None, f"{a}: n={n} < {need}"
+        short = [f"{a}: n={n} < {need}" for a in among
+                 for n, need in [_needed(summaries.get(a), min_seeds)] if n < need]
+        if short:
+            return None, "; ".join(short)
         if space in excluded:
             return False, f"{space} was skipped in this phase (never learned)"
         me = summaries[space]["mean"]
