@@ -1165,13 +1165,9 @@ def findings(plan: Plan | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
         provisional, provisional_reasons, _ = (
             (verdict, reasons, excluded_all) if verdict != "insufficient data" else
             _claim_verdict(data, claim, cache, 1, provisional=True))
-
-        def summaries_for(cond, spaces):
-            return {sp: _space_summary(data, cond, claim, sp, cache) for sp in spaces}
-
         main = {"statistic": claim["statistic"], "robot": claim.get("robot", "panda"),
                 **{k: claim[k] for k in ("column", "level", "window") if k in claim}}
-        shown = summaries_for(main, spaces_all)
+        shown = {sp: _space_summary(data, main, claim, sp, cache) for sp in spaces_all}
         value_rows += [{"claim": claim["id"], **s} for s in cache.values()]
         claim_rows.append({
             "claim": claim["id"], "task": claim["task"], "phase": claim["phase"],
@@ -1249,7 +1245,7 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame) -> s
         lines += ["", f"## Claim {c['claim']}: {c['verdict']}", "", f"Paper: {c['paper']}", "",
                   f"Rule: {c['rule'].rstrip('.')}.", ""]
         provisional = _provisional(c)
-        if provisional and (provisional != c["verdict"] or c["verdict"] == "insufficient data"):
+        if provisional and c["verdict"] == "insufficient data":  # else it is the verdict
             lines += [f"So far (the seeds in hand, one per space is enough): {provisional}.",
                       ""]
         rows = values[values["claim"] == c["claim"]] if not values.empty else values
