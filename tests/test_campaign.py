@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from vicesbook.experiments import campaign
 from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, bootstrap_ci,
                                             evaluate_condition, findings, findings_report, gate,
                                             load_plan, regenerate_tables, run_campaign,
@@ -221,7 +222,7 @@ spaces = ["vices"]
 """
 
 
-def test_a_failing_run_is_recorded_others_complete_phase2_and_tables(tmp_path):
+def test_a_failing_run_is_recorded_others_complete_phase2_and_tables(tmp_path, monkeypatch):
     plan = _plan(tmp_path, """
 [phase1]
 tasks = ["toy_early_end", "toy"]
@@ -290,6 +291,21 @@ spaces = ["vices"]
     for name, table in before.items():
         pd.testing.assert_frame_equal(table, pd.read_csv(plan.root / f"{name}.csv"))
     assert (plan.root / "findings.md").read_text() == report
+    # ... byte for byte at another code version: only tables.json and findings.md's first
+    # lines say which code wrote them (a column of it rewrote every row at every commit)
+    tables = ["runs", "curves", "evaluations", "findings", "findings_values"]
+    csvs = {n: (plan.root / f"{n}.csv").read_bytes() for n in tables}
+    monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab")
+    regenerate_tables(plan)
+    assert {n: (plan.root / f"{n}.csv").read_bytes() for n in tables} == csvs
+    assert not any(b"tables_code_version" in text for text in csvs.values())
+    provenance = json.loads((plan.root / "tables.json").read_text())
+    assert provenance["tables_code_version"] == "0123456789ab"
+    assert provenance["plan_digest"] == plan.digest
+    assert provenance["rows"] == {f"{n}.csv": len(pd.read_csv(plan.root / f"{n}.csv"))
+                                  for n in tables}
+    assert provenance["rows"]["evaluations.csv"] == 8
+    assert "tables made by code version 0123456789ab" in (plan.root / "findings.md").read_text()
     # the same data under a plan that wants 3 seeds (a bar claim 1 cannot clear): both claims
     # lack seeds, and the rule on the one seed in hand says where each leans
     strict = tmp_path / "strict.toml"

@@ -779,11 +779,23 @@ def _provenance(plan: Plan) -> dict:
             **{f"sw_{k}": v for k, v in software().items()}}
 
 
-def _write_table(table: pd.DataFrame, path: Path, plan: Plan) -> Path:
+# Every row of a table carries the plan digest and the software versions. The code version
+# that wrote the tables is not a column: it changes with every commit, so as a column it
+# rewrote every row of curves.csv and evaluations.csv (~26 MB of diff) each time the tables
+# were regenerated, even when no number moved. It goes to TABLES_PROVENANCE instead; each row
+# keeps the code version of the run that made it.
+TABLES_PROVENANCE = "tables.json"  # in the campaign folder
+
+
+def _write_table(table: pd.DataFrame, path: Path, plan: Plan, rows: dict | None = None) -> Path:
+    """Write ``table`` with the per-row provenance; ``rows`` (if given) records its length."""
     table = table.copy()
     for key, value in _provenance(plan).items():
-        table[key] = value
+        if key != "tables_code_version":
+            table[key] = value
     _atomic_write(path, table.to_csv(index=False))
+    if rows is not None:
+        rows[path.name] = len(table)
     return path
 
 
@@ -859,17 +871,23 @@ def evaluations_table(plan: Plan) -> pd.DataFrame:
 
 def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     """Rewrite ``runs.csv``, ``curves.csv``, ``evaluations.csv``, ``findings.csv`` and
-    ``findings_values.csv`` from the run directories; returns their paths."""
+    ``findings_values.csv`` from the run directories, with ``findings.md`` and
+    ``tables.json`` (the code version that wrote them); returns their paths. A row's numbers
+    change only when its run's files do, so a regeneration's diff is what the runs added."""
     plan = plan or load_plan()
-    out = {}
-    out["runs"] = _write_table(runs_table(plan), plan.root / "runs.csv", plan)
-    out["curves"] = _write_table(curves_table(plan), plan.root / "curves.csv", plan)
-    out["evaluations"] = _write_table(evaluations_table(plan), plan.root / "evaluations.csv", plan)
+    out, rows = {}, {}
+    out["runs"] = _write_table(runs_table(plan), plan.root / "runs.csv", plan, rows)
+    out["curves"] = _write_table(curves_table(plan), plan.root / "curves.csv", plan, rows)
+    out["evaluations"] = _write_table(evaluations_table(plan), plan.root / "evaluations.csv",
+                                      plan, rows)
     claims, values = findings(plan)
-    out["findings"] = _write_table(claims, plan.root / "findings.csv", plan)
-    out["findings_values"] = _write_table(values, plan.root / "findings_values.csv", plan)
+    out["findings"] = _write_table(claims, plan.root / "findings.csv", plan, rows)
+    out["findings_values"] = _write_table(values, plan.root / "findings_values.csv", plan, rows)
     out["findings_report"] = plan.root / "findings.md"
     _atomic_write(out["findings_report"], findings_report(plan, claims, values))
+    out["provenance"] = plan.root / TABLES_PROVENANCE
+    _atomic_write(out["provenance"], json.dumps({**_provenance(plan), "rows": rows},
+                                                indent=2) + "\n")
     return out
 
 
