@@ -153,9 +153,14 @@ def test_load_campaign_tables_rebuilds_when_stale_and_reads_fresh_csvs(tmp_path)
     assert not (root / "curves.csv").exists()
     assert list(tables.curves["episode/success"]) == [0.1, 0.5, 0.9]
     assert tables.evaluations.empty
+    # the plan's ablation, door and wiping x 8 statistics, with no evaluated run on a side yet
+    assert len(tables.ablation) == 16 and (tables.ablation["ablation_n"] == 0).all()
     regenerate_tables(load_plan(root / "plan.toml", root))
     assert analysis.tables_are_fresh(root)
-    assert analysis.load_campaign_tables(root).source == "csv"
+    read = analysis.load_campaign_tables(root)
+    assert read.source == "csv"
+    pd.testing.assert_frame_equal(read.ablation[["task", "statistic", "robot", "base_n"]],
+                                  tables.ablation[["task", "statistic", "robot", "base_n"]])
     # findings written by older code, without the provisional verdict, are rebuilt
     findings_csv = root / "findings.csv"
     pd.read_csv(findings_csv).drop(columns="provisional").to_csv(findings_csv, index=False)
@@ -228,3 +233,34 @@ def test_plot_findings_draws_one_panel_per_claim_and_says_when_there_is_no_data(
         "claim 1: reproduced", "claim 2: insufficient data\n(so far: not reproduced)",
         "claim 3: not reproduced"]
     np.testing.assert_allclose([p.get_height() for p in shown[0].patches], [0.98, 0.2])
+
+
+def test_plot_ablation_draws_both_profiles_at_their_means_and_cis_and_marks_never():
+    import matplotlib
+    matplotlib.use("Agg")
+    sides = {"base_profile": "paper", "ablation_profile": "vicesbook", "task": "door",
+             "action_space": "vices", "robot": "panda"}
+    table = pd.DataFrame([
+        {**sides, "statistic": "eval_success", "base_mean": 0.9, "base_ci_low": 0.8,
+         "base_ci_high": 0.95, "base_n": 3, "ablation_mean": 0.7, "ablation_ci_low": 0.6,
+         "ablation_ci_high": 0.85, "ablation_n": 3, "diff_mean": -0.2, "diff_ci_low": -0.3,
+         "diff_ci_high": -0.05},
+        {**sides, "statistic": "steps_to_level", "base_mean": 2e5, "base_ci_low": 1e5,
+         "base_ci_high": 3e5, "base_n": 3, "ablation_mean": math.inf,
+         "ablation_ci_low": math.nan, "ablation_ci_high": math.nan, "ablation_n": 2,
+         "diff_mean": math.nan, "diff_ci_low": math.nan, "diff_ci_high": math.nan}])
+    fig = analysis.plot_ablation(table)
+    success, steps = fig.axes
+    bars = [(c[0].get_xydata().tolist(), c[2][0].get_segments()[0].tolist())
+            for c in success.containers]
+    assert bars == [([[0.0, 0.9]], [[0.0, 0.8], [0.0, 0.95]]),
+                    ([[1.0, 0.7]], [[1.0, 0.6], [1.0, 0.85]])]
+    assert success.get_title() == "success\ndifference -0.2\n[-0.3, -0.05]"
+    assert [t.get_text() for t in success.get_xticklabels()] == ["paper\nn=3", "vicesbook\nn=3"]
+    # the vicesbook run never reached the level: no point, "never", no difference
+    assert len(steps.containers) == 1
+    assert steps.containers[0][0].get_xydata().tolist() == [[0.0, 2e5]]
+    assert [t.get_text() for t in steps.texts] == ["never"]
+    assert steps.get_title() == "steps to level\ndifference -\n"
+    with pytest.raises(ValueError, match="ablation table is empty"):
+        analysis.plot_ablation(pd.DataFrame())

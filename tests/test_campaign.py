@@ -2,6 +2,7 @@
 recorded without stopping the others, phase 2 from phase-1 checkpoints, tables, verdicts."""
 
 import json
+import math
 import time
 
 import numpy as np
@@ -9,8 +10,9 @@ import pandas as pd
 import pytest
 
 from vicesbook.experiments import campaign
-from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, bootstrap_ci,
-                                            evaluate_condition, findings, findings_report, gate,
+from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, ablation,
+                                            bootstrap_ci, bootstrap_diff_ci, evaluate_condition,
+                                            execute_item, findings, findings_report, gate,
                                             load_plan, regenerate_tables, run_campaign,
                                             status_summary, status_table, work_items)
 from vicesbook.experiments.train import load_checkpoint, train
@@ -105,6 +107,25 @@ def test_bootstrap_ci_on_constructed_numbers():
     many = np.random.default_rng(1).normal(10.0, 1.0, 400)
     _, lo, hi, _ = bootstrap_ci(many)
     assert lo < 10.0 < hi and hi - lo == pytest.approx(2 * 1.96 / 20, rel=0.15)
+
+
+def test_bootstrap_diff_ci_on_constructed_numbers():
+    assert bootstrap_diff_ci([2.0], [5.0]) == (3.0, 3.0, 3.0)  # one value a side: a point
+    assert bootstrap_diff_ci([2.0, math.nan], [5.0]) == (3.0, 3.0, 3.0)  # NaN dropped
+    # the bootstrap means of [0, 1] are 0, 0.5, 1 and of [10, 11] 10, 10.5, 11 (p = 1/4, 1/2,
+    # 1/4): the extreme differences 9 and 11 each have p = 1/16 > 2.5 %, so they are the CI
+    assert bootstrap_diff_ci([0.0, 1.0], [10.0, 11.0]) == (10.0, 9.0, 11.0)
+    # against a constant baseline the interval is the other side's own, shifted
+    other = [0.2, 0.5, 0.9, 0.4]
+    mean, low, high, _ = bootstrap_ci(other)
+    assert bootstrap_diff_ci([1.0, 1.0, 1.0], other) == pytest.approx(
+        (mean - 1.0, low - 1.0, high - 1.0), abs=1e-12)
+    # swapping the sides negates the difference
+    a, b = [0.1, 0.3, 0.2], [0.6, 0.9, 0.7]
+    assert bootstrap_diff_ci(b, a)[0] == -bootstrap_diff_ci(a, b)[0]
+    # nothing to compare: an empty side, or a run that never reached the level
+    for base, other in (([], [1.0]), ([1.0], []), ([1.0, math.inf], [1.0])):
+        assert all(math.isnan(x) for x in bootstrap_diff_ci(base, other))
 
 
 def test_verdict_rules_on_constructed_per_seed_values():
@@ -293,7 +314,7 @@ spaces = ["vices"]
     assert (plan.root / "findings.md").read_text() == report
     # ... byte for byte at another code version: only tables.json and findings.md's first
     # lines say which code wrote them (a column of it rewrote every row at every commit)
-    tables = ["runs", "curves", "evaluations", "findings", "findings_values"]
+    tables = ["runs", "curves", "evaluations", "findings", "findings_values", "ablation"]
     csvs = {n: (plan.root / f"{n}.csv").read_bytes() for n in tables}
     monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab")
     regenerate_tables(plan)
@@ -376,7 +397,6 @@ if_skipped = "holds"
 
 
 def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
-    from vicesbook.experiments.campaign import execute_item
 
     # seed 0 under a plan whose eligibility no run can meet: its phase 2 is skipped
     first = _plan(tmp_path, PHASE2_BODY.format(need=1.01, claim=PHASE2_CLAIM),
@@ -426,7 +446,7 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     plan = load_plan(PLAN_PATH, root=tmp_path)
     assert main(["campaign", "findings", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert out == findings_report(plan, *findings(plan))
+    assert out == findings_report(plan, *findings(plan), ablation(plan))
     assert out.count("| insufficient data | insufficient data |") == 10  # and so far too
     assert out.count("## Claim ") == 10
     # every claim names the spaces its rule reads, each with no seeds yet
@@ -438,6 +458,7 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     assert _report_number(0.98765) == "0.988" and _report_number(-0.0652) == "-0.0652"
     assert _report_number(9.19e-11) == "0" and _report_number(-0.000175) == "-0.000175"
     assert _report_number(354_000, steps=True) == "354k"
+    assert _report_number(300, steps=True) == "300"  # below 1000: not "0k"
     assert _report_number(float("inf"), steps=True) == "never"
     assert _report_number(1234.5) == "1234" and _report_number(999.6) == "1000"
 
@@ -494,7 +515,6 @@ def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(t
 
 
 def test_vices_path_following_evaluation_writes_the_trace_and_claim_10s_statistic(tmp_path):
-    from vicesbook.experiments.campaign import execute_item
 
     plan = _plan(tmp_path, """
 [phase1]
@@ -578,7 +598,6 @@ def test_joint_space_policies_skip_arms_with_another_number_of_joints(tmp_path):
     for item in ("eval:phase1/path_following/joint_torque/s0:iiwa",  # 7 joints
                  "eval:phase1/path_following/vices/s0:ur5e"):  # end-effector space
         assert table.loc[item, "state"] == "blocked"  # waits for its run
-    from vicesbook.experiments.campaign import execute_item
     assert execute_item(plan, "eval:phase1/path_following/joint_torque/s0:ur5e") == "skipped"
 
 
@@ -656,3 +675,100 @@ def test_the_ray_backend_runs_the_plan_on_a_local_instance(tmp_path, monkeypatch
     run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
     assert len(pd.read_csv(run_dir / "metrics.csv")) == 20  # 2000 steps of 100
     assert len(pd.read_csv(run_dir / "eval_panda.csv")) == 2  # the plan's 2 episodes
+
+
+ABLATION_BODY = """
+[phase1]
+tasks = ["toy"]
+action_spaces = ["vices"]
+steps = 500
+profile = "paper"
+[ablation]
+tasks = ["toy"]
+action_spaces = ["vices"]
+steps = 500
+profile = "vicesbook"
+[transfer]
+robots = ["panda", "sawyer"]
+episodes = 3
+phases = ["phase1", "ablation"]
+[[claims]]
+id = 1
+task = "toy"
+phase = "phase1"
+statement = "toy: the return reaches the level"
+statistic = "steps_to_level"
+unit = "env steps"
+rule = "reproduced if vices reaches it"
+[[claims.conditions]]
+kind = "below"
+statistic = "steps_to_level"
+column = "episode/return"
+level = -1e9
+window = 3
+value = 1e9
+spaces = ["vices"]
+"""
+
+
+def test_the_ablation_compares_the_two_profiles_seed_for_seed(tmp_path):
+    plan = _plan(tmp_path, ABLATION_BODY)  # seeds 0 and 1
+    for item in work_items(plan):
+        assert execute_item(plan, item.id) == "done", item.id
+    regenerate_tables(plan)
+    table = ablation(plan)
+    assert list(table["statistic"]) == ["eval_success", "eval_return",
+                                        "eval_force_mean_contact", "eval_energy",
+                                        "eval_joint_limit_hits", "eval_success",
+                                        "transfer_drop", "steps_to_level"]
+    assert (table["base_profile"] == "paper").all()
+    assert (table["ablation_profile"] == "vicesbook").all()
+    # a toy task has no controller, so both profiles train the same runs seed for seed: the
+    # two sides are equal, and every difference is exactly 0 where both sides have values
+    for _, r in table.iterrows():
+        for key in ("mean", "ci_low", "ci_high", "n", "per_seed"):
+            assert r[f"base_{key}"] == r[f"ablation_{key}"] or (
+                math.isnan(r[f"base_{key}"]) and math.isnan(r[f"ablation_{key}"])), (r, key)
+        if r["base_n"]:
+            assert r["diff_mean"] == 0.0 and r["diff_ci_low"] <= 0.0 <= r["diff_ci_high"]
+        else:
+            assert math.isnan(r["diff_mean"])
+    ret = table[table["statistic"] == "eval_return"].iloc[0]
+    assert ret["base_n"] == 2 and ret["base_ci_low"] < ret["base_ci_high"]  # seeds differ
+    steps = table[table["statistic"] == "steps_to_level"].iloc[0]
+    # any return clears -1e9: the 3-iteration rolling mean first exists at 300 steps
+    assert (steps["column"], steps["level"], steps["window"]) == ("episode/return", -1e9, 3)
+    assert steps["base_mean"] == 300.0 and steps["diff_ci_high"] == 0.0
+    # the tables and the report, written and read back
+    written = pd.read_csv(plan.root / "ablation.csv")
+    numeric = [c for c in table if c.endswith(("_mean", "_ci_low", "_ci_high", "_n"))]
+    pd.testing.assert_frame_equal(written[numeric], table[numeric], check_dtype=False)
+    report = (plan.root / "findings.md").read_text()
+    assert report == findings_report(plan, *findings(plan), table)
+    section = report.split("## Ablation: the controller profile")[1]
+    assert "| statistic | paper | vicesbook | difference |" in section
+    assert ("| steps_to_level (episode/return -1000000000), panda | 300 [300, 300] n=2 | "
+            "300 [300, 300] n=2 | 0 [0, 0] |") in section
+    assert "| eval_force_mean_contact, panda | n=0 | n=0 | - |" in section
+
+
+def test_the_wall_clock_eta_waits_for_the_longest_run_and_its_evaluations():
+    def row(item, kind, state, hours, after=""):
+        return {"item": item, "kind": kind, "state": state, "eta_h": hours, "after": after}
+    table = pd.DataFrame([
+        row("d", "train", "done", 0.0), row("f", "train", "failed", 0.0),
+        row("a", "train", "partial", 1.6), row("b", "train", "pending", 0.15),
+        row("c", "train", "pending", 0.15),
+        row("eval:a:panda", "eval", "blocked", 0.03, "a"),
+        row("eval:a:sawyer", "eval", "blocked", 0.03, "a"),
+        row("eval:d:panda", "eval", "pending", 0.01, "d"),
+        row("eval:f:panda", "eval", "blocked", 0.5, "f")])  # its run failed: never starts
+    # two slots: eval:d and a start at 0; b at 0.01, c at 0.16; a ends at 1.6 and its two
+    # evaluations run side by side until 1.63, while the work is (1.6 + 0.3 + 0.07 + 0.5) / 2
+    assert campaign.wall_clock_hours(table, parallel=2) == pytest.approx(1.63)
+    assert campaign.wall_clock_hours(table, parallel=1) == pytest.approx(1.6 + 0.3 + 0.07)
+    done = table.assign(state="done")
+    assert campaign.wall_clock_hours(done, parallel=2) == 0.0
+    text = campaign.format_status(table.assign(phase="phase1", task="toy", env_steps=0,
+                                               env_steps_planned=0), parallel=2)
+    assert "ETA: 1.6 h of wall clock at 2 run(s) at a time, 2.5 h of remaining work" in text

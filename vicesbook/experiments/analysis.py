@@ -11,7 +11,8 @@ figure says its n. The conventions follow :mod:`vicesbook.experiments.campaign`:
   mean over ``window`` iterations of a training curve first reaches the level (inf if never).
 
 Loading: :func:`load_campaign_tables` reads ``runs.csv``, ``curves.csv``, ``evaluations.csv``,
-``findings.csv`` and ``findings_values.csv`` when they are newer than every run file, and
+``findings.csv``, ``findings_values.csv`` and ``ablation.csv`` when they are newer than every
+run file, and
 otherwise rebuilds them *in memory* from the run directories (nothing is written).
 """
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -35,7 +36,7 @@ PAYLOAD = 40.0  # N, the robot's payload (paper section V; vicesbook.tasks.base.
 # Success levels of the steps-to-threshold tables: door 0.9 and wiping 0.5 are the plan's claims
 # 4 and 7 (data/campaign/plan.toml); path following: 0.95 of the via-points, claim 1's level.
 THRESHOLDS = {"path_following": 0.95, "door": 0.9, "wiping": 0.5}
-TABLES = ("runs", "curves", "evaluations", "findings", "findings_values")
+TABLES = ("runs", "curves", "evaluations", "findings", "findings_values", "ablation")
 RUN_FILES = ("metrics.csv", "done.json", "skipped.json", "failed.json", "eval_*.csv",
              "failed_eval_*.json", "stiffness_rise.json")
 
@@ -54,6 +55,7 @@ class CampaignTables:
     findings_values: pd.DataFrame
     plan: Plan
     source: str
+    ablation: pd.DataFrame = field(default_factory=pd.DataFrame)  # campaign.ablation's table
 
     def describe(self) -> str:
         """One line: how many runs have curves, are finished, are evaluated."""
@@ -93,7 +95,7 @@ def _read_csv(path: Path) -> pd.DataFrame:
 
 def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = None
                          ) -> CampaignTables:
-    """The campaign's five tables, from ``root`` (default ``data/campaign``).
+    """The campaign's six tables, from ``root`` (default ``data/campaign``).
 
     ``rebuild``: None reads the CSVs if :func:`tables_are_fresh` (and the findings have their
     ``provisional`` column), else rebuilds them in memory from the run directories (the same
@@ -113,9 +115,12 @@ def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = 
         # findings written by code older than the provisional verdict: rebuild unless told not to
         if told is False or t["findings"].empty or "provisional" in t["findings"]:
             return CampaignTables(**t, plan=plan, source="csv")
-    claims, values = campaign.findings(plan)
-    return CampaignTables(campaign.runs_table(plan), campaign.curves_table(plan),
-                          campaign.evaluations_table(plan), claims, values, plan, "runs")
+    data = campaign._Data(plan)
+    claims, values = campaign.findings(plan, data)
+    return CampaignTables(runs=campaign.runs_table(plan), curves=data.curves,
+                          evaluations=data.evals,
+                          findings=claims, findings_values=values, plan=plan, source="runs",
+                          ablation=campaign.ablation(plan, data))
 
 
 def no_data(what: str) -> None:
@@ -453,6 +458,72 @@ def plot_findings(claims: pd.DataFrame, values: pd.DataFrame, columns: int = 5):
                       rotation=90, fontsize=6)
     for ax in axes.ravel()[len(claims):]:
         ax.set_visible(False)
+    fig.tight_layout()
+    return fig
+
+
+ABLATION_LABELS = {"eval_success": "success", "eval_return": "return",
+                   "eval_force_mean_contact": "force in contact (N)", "eval_energy": "energy (N m s)",
+                   "eval_joint_limit_hits": "joint-limit hits", "transfer_drop": "transfer drop",
+                   "steps_to_level": "steps to level"}
+
+
+def plot_ablation(table: pd.DataFrame):
+    """The ablation (:func:`vicesbook.experiments.campaign.ablation`): one row of panels per
+    task and action space, one panel per statistic; in each, the baseline profile and the
+    ablation's profile as points at their mean over seeds with the bootstrap 95 % CI as error
+    bars and n under each, titled with the difference and its CI. A side whose run never
+    reached the level (steps to level) is marked "never" at the top of its panel. Returns the
+    figure."""
+    import matplotlib.pyplot as plt
+
+    if table.empty:
+        raise ValueError("plot_ablation: the ablation table is empty (the plan has no "
+                         "[ablation], or none of its runs has finished yet)")
+    groups = list(table.groupby(["task", "action_space"], sort=False))
+    stats = list(dict.fromkeys(zip(table["statistic"], table["robot"])))
+    fig, axes = plt.subplots(len(groups), len(stats), squeeze=False,
+                             figsize=(2.1 * len(stats), 2.9 * len(groups)))
+    colours = ("tab:grey", "tab:purple")
+    for row, ((task, space), g) in zip(axes, groups):
+        by_stat = {(r["statistic"], r["robot"]): r for _, r in g.iterrows()}
+        for ax, key in zip(row, stats):
+            r = by_stat.get(key)
+            ax.set_xlim(-0.6, 1.6)
+            if r is None:
+                ax.set_visible(False)
+                continue
+            steps = r["statistic"] == "steps_to_level"
+            names = ("base", "ablation")
+            ticks = []
+            finite = [r[f"{k}_mean"] for k in names if np.isfinite(r[f"{k}_mean"])]
+            for x, (k, colour) in enumerate(zip(names, colours)):
+                mean, n = r[f"{k}_mean"], int(r[f"{k}_n"]) if pd.notna(r[f"{k}_n"]) else 0
+                ticks.append(f"{r[f'{k}_profile']}\nn={n}")
+                if n == 0:
+                    continue
+                if not np.isfinite(mean):  # never reached the level
+                    ax.text(x, 0.95, "never", ha="center", va="top", color=colour,
+                            transform=ax.get_xaxis_transform(), fontsize=8)
+                    continue
+                lo, hi = r[f"{k}_ci_low"], r[f"{k}_ci_high"]
+                ax.errorbar([x], [mean], yerr=[[mean - lo], [hi - mean]], fmt="o",
+                            color=colour, capsize=4)
+            ax.set_xticks([0, 1], ticks, fontsize=7)
+            label = ABLATION_LABELS.get(r["statistic"], r["statistic"])
+            if r["robot"] != "panda" and r["statistic"] != "transfer_drop":
+                label += f" ({r['robot']})"
+            d = r["diff_mean"]
+            if np.isfinite(d):
+                unit, k = ("k", 1e-3) if steps else ("", 1.0)
+                diff = (f"{d * k:+.3g}{unit}\n[{r['diff_ci_low'] * k:+.3g}{unit}, "
+                        f"{r['diff_ci_high'] * k:+.3g}{unit}]")
+            else:
+                diff = "-\n"
+            ax.set_title(f"{label}\ndifference {diff}", fontsize=8)
+            if not finite:
+                ax.set_yticks([])
+        row[0].set_ylabel(f"{task}\n{space}")
     fig.tight_layout()
     return fig
 
