@@ -161,6 +161,11 @@ def test_load_campaign_tables_rebuilds_when_stale_and_reads_fresh_csvs(tmp_path)
     assert read.source == "csv"
     pd.testing.assert_frame_equal(read.ablation[["task", "statistic", "robot", "base_n"]],
                                   tables.ablation[["task", "statistic", "robot", "base_n"]])
+    # tables written before ablation.csv existed: read as they are, the ablation computed
+    (root / "ablation.csv").unlink()
+    assert analysis.tables_are_fresh(root)
+    old = analysis.load_campaign_tables(root, rebuild=False)
+    assert old.source == "csv" and len(old.ablation) == 16
     # findings written by older code, without the provisional verdict, are rebuilt
     findings_csv = root / "findings.csv"
     pd.read_csv(findings_csv).drop(columns="provisional").to_csv(findings_csv, index=False)

@@ -459,6 +459,10 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     assert _report_number(9.19e-11) == "0" and _report_number(-0.000175) == "-0.000175"
     assert _report_number(354_000, steps=True) == "354k"
     assert _report_number(300, steps=True) == "300"  # below 1000: not "0k"
+    # a seed that never reached the level makes the mean inf: "never", no interval of infs
+    assert campaign._report_cell(math.inf, 2e5, math.nan, 3, steps=True) == "never n=3"
+    assert campaign._report_cell(2e5, 1e5, 3e5, 3, steps=True) == "200k [100k, 300k] n=3"
+    assert campaign._report_cell(0.5, 0.5, 0.5, 1) == "0.5 n=1"
     assert _report_number(float("inf"), steps=True) == "never"
     assert _report_number(1234.5) == "1234" and _report_number(999.6) == "1000"
 
@@ -715,16 +719,36 @@ def test_the_ablation_compares_the_two_profiles_seed_for_seed(tmp_path):
     plan = _plan(tmp_path, ABLATION_BODY)  # seeds 0 and 1
     for item in work_items(plan):
         assert execute_item(plan, item.id) == "done", item.id
+    # the real plan's levels: door claim 4's 0.9, wiping claim 7's 0.5 (past claim 8's "any"
+    # condition, whose statistics sit in "of"); path following has none in phase 1
+    real = load_plan(PLAN_PATH)
+    assert campaign._task_level(real, "door", "phase1")["level"] == 0.9
+    assert campaign._task_level(real, "wiping", "phase1") == {
+        "column": "episode/success", "level": 0.5, "window": 5}
+    assert campaign._task_level(real, "path_following", "phase1") is None
+    # one ablation run's Panda returns raised by 1: which side is which shows in the numbers
+    shifted = plan.runs_dir / "ablation/toy/vices/s0/eval_panda.csv"
+    episodes = pd.read_csv(shifted)
+    episodes.assign(**{"return": episodes["return"] + 1.0}).to_csv(shifted, index=False)
     regenerate_tables(plan)
-    table = ablation(plan)
-    assert list(table["statistic"]) == ["eval_success", "eval_return",
-                                        "eval_force_mean_contact", "eval_energy",
-                                        "eval_joint_limit_hits", "eval_success",
-                                        "transfer_drop", "steps_to_level"]
+    full = ablation(plan)
+    assert list(full["statistic"]) == ["eval_success", "eval_return",
+                                       "eval_force_mean_contact", "eval_energy",
+                                       "eval_joint_limit_hits", "eval_success",
+                                       "transfer_drop", "steps_to_level"]
+    ret = full[full["statistic"] == "eval_return"].iloc[0]
+    assert ret["ablation_mean"] == pytest.approx(ret["base_mean"] + 0.5, abs=1e-12)
+    assert ret["diff_mean"] == pytest.approx(0.5, abs=1e-12)
+    assert ret["diff_ci_low"] < 0.5 < ret["diff_ci_high"]
+    base_returns = json.loads(ret["base_per_seed"])
+    assert json.loads(ret["ablation_per_seed"]) == pytest.approx(
+        {"0": base_returns["0"] + 1.0, "1": base_returns["1"]})
+    table = full[full["statistic"] != "eval_return"]
     assert (table["base_profile"] == "paper").all()
     assert (table["ablation_profile"] == "vicesbook").all()
-    # a toy task has no controller, so both profiles train the same runs seed for seed: the
-    # two sides are equal, and every difference is exactly 0 where both sides have values
+    # a toy task has no controller, so both profiles train the same runs seed for seed: but
+    # for the raised returns the two sides are equal, and every difference is exactly 0 where
+    # both sides have values
     for _, r in table.iterrows():
         for key in ("mean", "ci_low", "ci_high", "n", "per_seed"):
             assert r[f"base_{key}"] == r[f"ablation_{key}"] or (
@@ -733,7 +757,6 @@ def test_the_ablation_compares_the_two_profiles_seed_for_seed(tmp_path):
             assert r["diff_mean"] == 0.0 and r["diff_ci_low"] <= 0.0 <= r["diff_ci_high"]
         else:
             assert math.isnan(r["diff_mean"])
-    ret = table[table["statistic"] == "eval_return"].iloc[0]
     assert ret["base_n"] == 2 and ret["base_ci_low"] < ret["base_ci_high"]  # seeds differ
     steps = table[table["statistic"] == "steps_to_level"].iloc[0]
     # any return clears -1e9: the 3-iteration rolling mean first exists at 300 steps
@@ -741,10 +764,10 @@ def test_the_ablation_compares_the_two_profiles_seed_for_seed(tmp_path):
     assert steps["base_mean"] == 300.0 and steps["diff_ci_high"] == 0.0
     # the tables and the report, written and read back
     written = pd.read_csv(plan.root / "ablation.csv")
-    numeric = [c for c in table if c.endswith(("_mean", "_ci_low", "_ci_high", "_n"))]
-    pd.testing.assert_frame_equal(written[numeric], table[numeric], check_dtype=False)
+    numeric = [c for c in full if c.endswith(("_mean", "_ci_low", "_ci_high", "_n"))]
+    pd.testing.assert_frame_equal(written[numeric], full[numeric], check_dtype=False)
     report = (plan.root / "findings.md").read_text()
-    assert report == findings_report(plan, *findings(plan), table)
+    assert report == findings_report(plan, *findings(plan), full)
     section = report.split("## Ablation: the controller profile")[1]
     assert "| statistic | paper | vicesbook | difference |" in section
     assert ("| steps_to_level (episode/return -1000000000), panda | 300 [300, 300] n=2 | "
@@ -769,6 +792,21 @@ def test_the_wall_clock_eta_waits_for_the_longest_run_and_its_evaluations():
     assert campaign.wall_clock_hours(table, parallel=1) == pytest.approx(1.6 + 0.3 + 0.07)
     done = table.assign(state="done")
     assert campaign.wall_clock_hours(done, parallel=2) == 0.0
+    # trainings first (order.evaluations_first = false): eval:d waits until b and c are
+    # running, so with one slot it goes after c, and the total is the same work
+    assert campaign.wall_clock_hours(table, 1, evaluations_first=False) == pytest.approx(1.97)
+    # what runs now keeps its slot: b running with 1.0 h left, three pending 0.3 h evaluations
+    now = pd.DataFrame([row("d", "train", "done", 0.0), row("b", "train", "running", 1.0),
+                        *(row(f"eval:d:{r}", "eval", "pending", 0.3, "d") for r in "xyz")])
+    assert campaign.wall_clock_hours(now, parallel=2) == pytest.approx(1.0)
+    # a run held by a gate waits for the proof; one whose proof is done but failed the gate
+    # (blocked although its prerequisite is done) never starts
+    gated = pd.DataFrame([row("proof", "train", "partial", 0.5),
+                          row("g", "train", "blocked", 0.2, "proof")])
+    assert campaign.wall_clock_hours(gated, parallel=2) == pytest.approx(0.7)
+    failed_gate = pd.DataFrame([row("proof", "train", "done", 0.0),
+                                row("g", "train", "blocked", 0.2, "proof")])
+    assert campaign.wall_clock_hours(failed_gate, parallel=2) == 0.0
     text = campaign.format_status(table.assign(phase="phase1", task="toy", env_steps=0,
                                                env_steps_planned=0), parallel=2)
     assert "ETA: 1.6 h of wall clock at 2 run(s) at a time, 2.5 h of remaining work" in text

@@ -36,7 +36,8 @@ PAYLOAD = 40.0  # N, the robot's payload (paper section V; vicesbook.tasks.base.
 # Success levels of the steps-to-threshold tables: door 0.9 and wiping 0.5 are the plan's claims
 # 4 and 7 (data/campaign/plan.toml); path following: 0.95 of the via-points, claim 1's level.
 THRESHOLDS = {"path_following": 0.95, "door": 0.9, "wiping": 0.5}
-TABLES = ("runs", "curves", "evaluations", "findings", "findings_values", "ablation")
+# and ablation.csv, which came later: a folder of older tables has none (its ablation is computed)
+TABLES = ("runs", "curves", "evaluations", "findings", "findings_values")
 RUN_FILES = ("metrics.csv", "done.json", "skipped.json", "failed.json", "eval_*.csv",
              "failed_eval_*.json", "stiffness_rise.json")
 
@@ -95,7 +96,8 @@ def _read_csv(path: Path) -> pd.DataFrame:
 
 def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = None
                          ) -> CampaignTables:
-    """The campaign's six tables, from ``root`` (default ``data/campaign``).
+    """The campaign's six tables, from ``root`` (default ``data/campaign``); a folder written
+    before ``ablation.csv`` existed gets its ablation computed from the run directories.
 
     ``rebuild``: None reads the CSVs if :func:`tables_are_fresh` (and the findings have their
     ``provisional`` column), else rebuilds them in memory from the run directories (the same
@@ -112,6 +114,10 @@ def load_campaign_tables(root: str | Path | None = None, rebuild: bool | None = 
         rebuild = not tables_are_fresh(root)
     if not rebuild:
         t = {name: _read_csv(root / f"{name}.csv") for name in TABLES}
+        oldest = min((root / f"{name}.csv").stat().st_mtime for name in TABLES)
+        path = root / "ablation.csv"  # read where written with the others, else computed
+        t["ablation"] = (_read_csv(path) if path.exists() and path.stat().st_mtime >= oldest
+                         else campaign.ablation(plan))
         # findings written by code older than the provisional verdict: rebuild unless told not to
         if told is False or t["findings"].empty or "provisional" in t["findings"]:
             return CampaignTables(**t, plan=plan, source="csv")
@@ -472,9 +478,9 @@ def plot_ablation(table: pd.DataFrame):
     """The ablation (:func:`vicesbook.experiments.campaign.ablation`): one row of panels per
     task and action space, one panel per statistic; in each, the baseline profile and the
     ablation's profile as points at their mean over seeds with the bootstrap 95 % CI as error
-    bars and n under each, titled with the difference and its CI. A side whose run never
-    reached the level (steps to level) is marked "never" at the top of its panel. Returns the
-    figure."""
+    bars and n under each, titled with the difference and its CI (no CI where a side has one
+    seed). A side of which a run never reached the level (steps to level: its mean is inf) is
+    marked "never" at the top of its panel. Returns the figure."""
     import matplotlib.pyplot as plt
 
     if table.empty:
@@ -514,12 +520,14 @@ def plot_ablation(table: pd.DataFrame):
             if r["robot"] != "panda" and r["statistic"] != "transfer_drop":
                 label += f" ({r['robot']})"
             d = r["diff_mean"]
-            if np.isfinite(d):
-                unit, k = ("k", 1e-3) if steps else ("", 1.0)
+            unit, k = ("k", 1e-3) if steps else ("", 1.0)
+            if not np.isfinite(d):
+                diff = "-\n"
+            elif min(r["base_n"], r["ablation_n"]) < 2:  # one seed a side: no interval
+                diff = f"{d * k:+.3g}{unit}\n"
+            else:
                 diff = (f"{d * k:+.3g}{unit}\n[{r['diff_ci_low'] * k:+.3g}{unit}, "
                         f"{r['diff_ci_high'] * k:+.3g}{unit}]")
-            else:
-                diff = "-\n"
             ax.set_title(f"{label}\ndifference {diff}", fontsize=8)
             if not finite:
                 ax.set_yticks([])
