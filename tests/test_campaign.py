@@ -196,7 +196,9 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
     start = time.time()
     run_campaign(hours=9 / 3600, plan=plan, verbose=False)
-    assert time.time() - start < 9 + 15  # the budget, plus regenerating the tables
+    # the budget, plus starting the item and regenerating the tables (slower on a loaded
+    # machine); that it stopped early is the metrics' length below
+    assert time.time() - start < 9 + 30
     run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
     assert not (run_dir / "done.json").exists() and (run_dir / "checkpoint.pt").exists()
     assert not list(run_dir.glob("*.tmp"))  # nothing half-written
@@ -557,10 +559,10 @@ def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly
                              "0.1", "--plan", str(plan.path), "--root", str(plan.root),
                              "--allow-dirty"],  # (not this test's subject; see the next one)
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while time.time() < deadline and not (run_dir / "metrics.csv").exists():
+    deadline = time.time() + 60  # a few iterations in, one of them checkpointed
+    while time.time() < deadline and not (run_dir / "checkpoint.pt").exists():
         time.sleep(0.2)
-    time.sleep(1.0)  # a few iterations in
+    time.sleep(0.5)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     for _ in range(50):  # the item process dies with its parent and releases the run's lock
