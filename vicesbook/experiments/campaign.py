@@ -1058,9 +1058,7 @@ def _space_summary(data: _Data, cond: dict, claim: dict, space: str, cache: dict
            cond.get("window", 5))
     if key not in cache:
         vals = run_values(data, key[0], key[1], key[2], key[3], key[4], key[5], key[6], key[7])
-        mean, lo, hi, n = bootstrap_ci(list(vals.values()), fcfg.get("confidence", 0.95),
-                                       int(fcfg.get("bootstrap_samples", 10_000)),
-                                       int(fcfg.get("bootstrap_seed", 0)))
+        mean, lo, hi, n = bootstrap_ci(list(vals.values()), *_bootstrap_settings(fcfg))
         cache[key] = {"statistic": key[0], "phase": key[1], "task": key[2], "action_space": space,
                       "robot": key[4], "column": key[5], "level": key[6], "mean": mean,
                       "ci_low": lo, "ci_high": hi, "n": n,
@@ -1307,12 +1305,16 @@ def _task_level(plan: Plan, task: str, phase: str) -> dict | None:
     return None
 
 
+def _bootstrap_settings(fcfg: dict) -> tuple[float, int, int]:
+    """The plan's ``[findings]`` bootstrap: (confidence, samples, seed)."""
+    return (float(fcfg.get("confidence", 0.95)), int(fcfg.get("bootstrap_samples", 10_000)),
+            int(fcfg.get("bootstrap_seed", 0)))
+
+
 def _side(values: dict[int, float], fcfg: dict) -> dict:
     """Mean, bootstrap CI and n of one side's per-seed values (inf: a run never got there)."""
     with np.errstate(invalid="ignore"):
-        mean, lo, hi, n = bootstrap_ci(list(values.values()), fcfg.get("confidence", 0.95),
-                                       int(fcfg.get("bootstrap_samples", 10_000)),
-                                       int(fcfg.get("bootstrap_seed", 0)))
+        mean, lo, hi, n = bootstrap_ci(list(values.values()), *_bootstrap_settings(fcfg))
     return {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n,
             "seeds": " ".join(str(k) for k in sorted(values)),
             "per_seed": json.dumps({str(k): v for k, v in sorted(values.items())})}
@@ -1347,9 +1349,7 @@ def ablation(plan: Plan | None = None, data: _Data | None = None) -> pd.DataFram
                          for name, phase in (("base", base), ("ablation", "ablation"))}
                 diff = bootstrap_diff_ci(list(sides["base"].values()),
                                          list(sides["ablation"].values()),
-                                         fcfg.get("confidence", 0.95),
-                                         int(fcfg.get("bootstrap_samples", 10_000)),
-                                         int(fcfg.get("bootstrap_seed", 0)))
+                                         *_bootstrap_settings(fcfg))
                 row = {"task": task, "action_space": space, "statistic": statistic,
                        "robot": robot, **level, "base_phase": base,
                        "base_profile": plan.data["phase1"].get("profile", "paper"),
