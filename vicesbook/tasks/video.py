@@ -62,3 +62,19 @@ def show_video(frames: list[np.ndarray], fps: int = FPS, **kwargs):
 
     _ffmpeg()
     return mediapy.show_video(frames, fps=fps, **kwargs)
+
+
+def show_video_file(path: str | Path):
+    """Show an mp4 file inline, embedded as it is (so the exported HTML plays it).
+
+    Unlike ``mediapy.show_video(mediapy.read_video(path))`` this decodes nothing: mediapy 1.2.7
+    reads with ffmpeg's ``-vsync`` option, which the ffmpeg 9 bundled by imageio-ffmpeg 0.8.2
+    no longer has ("Unrecognized option 'vsync'").
+    """
+    from IPython.display import Video
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no video file at {path}")
+    return Video(str(path), embed=True, mimetype="video/mp4",
+                 html_attributes="controls autoplay loop muted")
