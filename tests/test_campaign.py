@@ -47,7 +47,9 @@ bootstrap_samples = 1000
 def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
     plan = load_plan(PLAN_PATH)
     items = work_items(plan)
-    trains = [it for it in items if it.kind != "eval"]
+    every = [it for it in items if it.kind != "eval"]
+    trains = [it for it in every if it.seed in plan.seeds]  # tranche 1: seeds 0-2
+    assert every[:len(trains)] == trains  # tranche 1 first, as it ran
     assert len([t for t in trains if t.phase == "phase1"]) == 72
     assert len([t for t in trains if t.phase == "ablation"]) == 6
     assert len([t for t in trains if t.phase == "phase2"]) == 24
@@ -71,6 +73,15 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
     p2 = next(t for t in first if t.phase == "phase2")
     assert p2.kind == "continue" and p2.steps == 1_500_000
     assert p2.task_options["energy_penalty"] == plan.data["phase2"]["energy_penalty"]
+    # tranche 2's first arm: paper_text seeds 3-4 of door and path following, round-robin over
+    # its seeds, with phase 2 continuing the same seed's phase-1 run
+    later = every[len(trains):]
+    assert [t.seed for t in later] == [3] * 24 + [4] * 24
+    assert {(t.phase, t.task) for t in later} == {("phase1", "path_following"),
+                                                   ("phase1", "door"),
+                                                   ("phase2", "path_following")}
+    assert all(t.task_options == {} for t in later if t.phase == "phase1")
+    assert len({t.id for t in every}) == len(every)
 
 
 def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
@@ -88,12 +99,13 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
     assert list(summary.index) == [("phase1", "wiping"), ("phase1", "path_following"),
                                    ("phase1", "door"), ("ablation", "door"),
                                    ("ablation", "wiping"), ("phase2", "path_following")]
+    # door: tranche 1's 3 seeds and tranche 2's seeds 3-4 (paper_text)
     assert summary.loc[("phase1", "door")].to_dict() == {
-        "runs": "0/24", "evaluations": "0/156", "skipped_runs": 0, "skipped_evaluations": 12,
-        "in_progress": 0, "failed": 0, "env_steps_M": "0.00/24.00", "hours_at_1_run": "{:.1f}".format(
+        "runs": "0/40", "evaluations": "0/260", "skipped_runs": 0, "skipped_evaluations": 20,
+        "in_progress": 0, "failed": 0, "env_steps_M": "0.00/40.00", "hours_at_1_run": "{:.1f}".format(
             status[(status["phase"] == "phase1") & (status["task"] == "door")]["eta_h"].sum())}
-    assert summary.loc[("phase2", "path_following"), "runs"] == "0/24"
-    assert summary.loc[("phase2", "path_following"), "env_steps_M"] == "0.00/12.00"
+    assert summary.loc[("phase2", "path_following"), "runs"] == "0/40"
+    assert summary.loc[("phase2", "path_following"), "env_steps_M"] == "0.00/20.00"
     assert summary.loc[("ablation", "wiping"), "evaluations"] == "0/6"
 
 
@@ -224,7 +236,10 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     pd.testing.assert_frame_equal(resumed.drop(columns=WALL_CLOCK),
                                   full.drop(columns=WALL_CLOCK))
     curves = pd.read_csv(plan.root / "curves.csv")
-    assert len(curves) == 600 and {"code_version", "plan_digest", "run"} <= set(curves.columns)
+    assert len(curves) == 600 and {"code_version", "run"} <= set(curves.columns)
+    # the plan digest is the tables' provenance (tables.json), not a column of every row
+    assert "plan_digest" not in curves.columns
+    assert json.loads((plan.root / "tables.json").read_text())["plan_digest"] == plan.digest
 
 
 PHASE2_CLAIM = """
@@ -812,3 +827,30 @@ def test_the_wall_clock_eta_waits_for_the_longest_run_and_its_evaluations():
     text = campaign.format_status(table.assign(phase="phase1", task="toy", env_steps=0,
                                                env_steps_planned=0), parallel=2)
     assert "ETA: 1.6 h of wall clock at 2 run(s) at a time, 2.5 h of remaining work" in text
+
+
+def test_a_later_arm_adds_seeds_that_the_registered_verdicts_never_read(tmp_path):
+    arm = """[tranche2]
+[[tranche2.arms]]
+name = "more seeds"
+phases = ["phase1", "phase2"]
+tasks = ["toy_early_end"]
+seeds = [1]
+"""
+    plan = _plan(tmp_path, PHASE2_BODY.format(need=0.5, claim=PHASE2_CLAIM) + arm, seeds="[0]")
+    ids = [it.id for it in work_items(plan) if it.kind != "eval"]
+    assert ids == ["phase1/toy_early_end/vices/s0", "phase2/toy_early_end/vices/s0",
+                   "phase1/toy_early_end/vices/s1", "phase2/toy_early_end/vices/s1"]
+    run_campaign(hours=0.1, plan=plan, verbose=False)
+    states = status_table(plan).set_index("item")["state"]
+    assert set(states) == {"done"}  # the arm's phase 2 continued its own seed's phase 1
+    cfg = json.loads((plan.runs_dir / "phase2/toy_early_end/vices/s1/config.json").read_text())
+    assert cfg["env_spec"]["options"]["energy_penalty"] == 0.25
+    # tranche 1's rule reads seed 0 only, however many seeds later arms add
+    values = findings(plan)[1]
+    assert set(values["seeds"].astype(str)) == {"0"}
+    assert campaign._Data(plan, seeds=[0, 1]).eval_runs(
+        "phase2", "toy_early_end", "vices", "panda").keys() == {0, 1}
+    with pytest.raises(ValueError, match="unknown phase.*phase9"):
+        campaign.training_items(_plan(tmp_path / "bad", PHASE2_BODY.format(
+            need=0.5, claim=PHASE2_CLAIM) + arm.replace('"phase2"]', '"phase9"]'), seeds="[0]"))

@@ -135,15 +135,22 @@ class Item:
         return plan.runs_dir / self.phase / self.task / self.action_space / f"s{self.seed}"
 
 
-def _phase_items(plan: Plan, phase: str, seed: int) -> list[Item]:
+def _phase_items(plan: Plan, phase: str, seed: int, tasks=None, spaces=None) -> list[Item]:
+    """The training items of one phase table and seed (``tasks`` / ``spaces``: only those). A
+    phase with ``from`` continues the runs of the phase it names (phase 2: the energy penalty
+    on top of phase 1's checkpoint); any other phase trains from scratch."""
     spec = plan.data.get(phase)
     if not spec:
         return []
     items = []
     for task in spec["tasks"]:
+        if tasks is not None and task not in tasks:
+            continue
         for space in spec["action_spaces"]:
-            if phase == "phase2":
-                source = plan.data[spec.get("from", "phase1")]
+            if spaces is not None and space not in spaces:
+                continue
+            if "from" in spec:
+                source = plan.data[spec["from"]]
                 options = {**source.get("task_options", {}).get(task, {}),
                            **spec.get("task_options", {}).get(task, {}),
                            "energy_penalty": float(spec.get("energy_penalty", 0.0))}
@@ -157,9 +164,28 @@ def _phase_items(plan: Plan, phase: str, seed: int) -> list[Item]:
     return items
 
 
+def arms(plan: Plan) -> list[dict]:
+    """The plan's later arms (``[[tranche2.arms]]``): each names its phases, tasks, optional
+    action spaces and seeds; their runs go after tranche 1's, arm by arm in plan order."""
+    out = list(plan.data.get("tranche2", {}).get("arms", []))
+    for arm in out:
+        missing = [k for k in ("name", "phases", "tasks", "seeds") if k not in arm]
+        if missing:
+            raise ValueError(f"plan tranche2 arm {arm.get('name', '?')!r} lacks "
+                             f"{', '.join(missing)}")
+        unknown = [p for p in arm["phases"] if p not in plan.data]
+        if unknown:
+            raise ValueError(f"plan tranche2 arm {arm['name']!r} names unknown phase(s) "
+                             f"{', '.join(unknown)}; the plan's phase tables: "
+                             + ", ".join(k for k, v in plan.data.items()
+                                         if isinstance(v, dict) and "tasks" in v))
+    return out
+
+
 def training_items(plan: Plan) -> list[Item]:
     """Training work in round-robin order: every cell of seed 0, then of seed 1, ...; the runs
-    named in ``order.first`` (e.g. a task's first proof) go before all others."""
+    named in ``order.first`` (e.g. a task's first proof) go before all others. Then each
+    ``[[tranche2.arms]]`` in plan order, round-robin over its own seeds."""
     order = plan.data.get("order", {})
     phases = order.get("phases", ["phase1", "ablation", "phase2"])
     items = [it for seed in plan.seeds for phase in phases for it in _phase_items(plan, phase, seed)]
@@ -167,7 +193,17 @@ def training_items(plan: Plan) -> list[Item]:
     unknown = set(first) - {it.id for it in items}
     if unknown:
         raise ValueError(f"plan order.first names unknown runs: {', '.join(sorted(unknown))}")
-    return sorted(items, key=lambda it: first.index(it.id) if it.id in first else len(first))
+    items = sorted(items, key=lambda it: first.index(it.id) if it.id in first else len(first))
+    seen = {it.id for it in items}
+    for arm in arms(plan):
+        for seed in arm["seeds"]:
+            for phase in arm["phases"]:
+                for it in _phase_items(plan, phase, int(seed), arm["tasks"],
+                                       arm.get("action_spaces")):
+                    if it.id not in seen:
+                        seen.add(it.id)
+                        items.append(it)
+    return items
 
 
 GATE_SOURCES = ("training", "evaluation")
@@ -288,8 +324,8 @@ def _eval_path(plan: Plan, item: Item) -> Path:
 
 
 def _source_item(plan: Plan, item: Item) -> Item:
-    spec = plan.data["phase2"]
-    src = _phase_items(plan, spec.get("from", "phase1"), item.seed)
+    spec = plan.data[item.phase]
+    src = _phase_items(plan, spec["from"], item.seed)
     return next(x for x in src if x.task == item.task and x.action_space == item.action_space)
 
 
@@ -303,7 +339,7 @@ def eligibility(plan: Plan, item: Item) -> tuple[bool | None, str]:
         return None, f"waits for the Panda evaluation of {src.id}"
     table = pd.read_csv(ev)
     full = float((table["success"] >= 1.0 - 1e-9).mean())
-    need = float(plan.data["phase2"].get("eligible_min_full_episodes", 0.5))
+    need = float(plan.data[item.phase].get("eligible_min_full_episodes", 0.5))
     if full >= need:
         return True, f"{full:.2f} of the evaluation episodes passed every via-point"
     return False, (f"never learned: {full:.2f} of the Panda evaluation episodes passed every "
@@ -432,7 +468,7 @@ def _rate(rates: dict, task: str) -> float:
 
 def _phase_steps(plan: Plan, item: Item) -> int:
     if item.kind == "continue":
-        return int(plan.data["phase2"]["steps"])
+        return int(plan.data[item.phase]["steps"])
     return item.steps
 
 
@@ -493,7 +529,7 @@ def _prerequisite(plan: Plan, item: Item) -> str:
     condition reads the evaluation)."""
     if item.kind == "eval":
         return item.run_id
-    if item.phase == "phase2":
+    if item.kind == "continue":
         return f"eval:{_source_item(plan, item).id}:panda"
     spec = plan.data.get("order", {}).get("gates", {}).get(item.task)
     if spec and item.run_id != spec["run"]:
@@ -836,11 +872,12 @@ def _provenance(plan: Plan) -> dict:
             **{f"sw_{k}": v for k, v in software().items()}}
 
 
-# Every row of a table carries the plan digest and the software versions. The code version
-# that wrote the tables is not a column: it changes with every commit, so as a column it
-# rewrote every row of curves.csv and evaluations.csv (~26 MB of diff) each time the tables
-# were regenerated, even when no number moved. It goes to TABLES_PROVENANCE instead; each row
-# keeps the code version of the run that made it.
+# Every row of a table carries the software versions. The code version that wrote the tables
+# and the plan's digest are not columns: they change with every commit (of the code, or of the
+# plan when a later arm is registered), so as columns they rewrote every row of curves.csv and
+# evaluations.csv (~26 MB of diff) each time the tables were regenerated, even when no number
+# moved. They go to TABLES_PROVENANCE instead; each row keeps the code version of the run that
+# made it, and each evaluation row the plan digest it was evaluated under.
 TABLES_PROVENANCE = "tables.json"  # in the campaign folder
 
 
@@ -848,7 +885,7 @@ def _write_table(table: pd.DataFrame, path: Path, plan: Plan, rows: dict | None 
     """Write ``table`` with the per-row provenance; ``rows`` (if given) records its length."""
     table = table.copy()
     for key, value in _provenance(plan).items():
-        if key != "tables_code_version":
+        if key not in ("tables_code_version", "plan_digest"):
             table[key] = value
     _atomic_write(path, table.to_csv(index=False))
     if rows is not None:
@@ -970,26 +1007,38 @@ def bootstrap_ci(values, confidence: float = 0.95, samples: int = 10_000,
 
 
 class _Data:
-    """Per-run inputs of the statistics, loaded once."""
+    """Per-run inputs of the statistics, loaded once. The statistics read the runs of
+    ``seeds`` only (default: the plan's tranche-1 seeds, ``[defaults] seeds``), so that later
+    seeds never enter a verdict registered for earlier ones; :meth:`view` gives the same data
+    for another seed set."""
 
-    def __init__(self, plan: Plan) -> None:
+    def __init__(self, plan: Plan, seeds=None) -> None:
         self.plan = plan
         self.evals = evaluations_table(plan)
         self.curves = curves_table(plan)
+        self.seeds = list(plan.seeds if seeds is None else seeds)
+
+    def view(self, seeds) -> "_Data":
+        """The same loaded tables, read for ``seeds``."""
+        other = object.__new__(_Data)
+        other.plan, other.evals, other.curves, other.seeds = (self.plan, self.evals,
+                                                              self.curves, list(seeds))
+        return other
 
     def eval_runs(self, phase, task, space, robot) -> dict[int, pd.DataFrame]:
         e = self.evals
         if e.empty:
             return {}
         sel = e[(e["phase"] == phase) & (e["task"] == task) & (e["action_space"] == space)
-                & (e["robot"] == robot)]
+                & (e["robot"] == robot) & e["train_seed"].isin(self.seeds)]
         return {int(s): g for s, g in sel.groupby("train_seed")}
 
     def curve_runs(self, phase, task, space) -> dict[int, pd.DataFrame]:
         c = self.curves
         if c.empty:
             return {}
-        sel = c[(c["phase"] == phase) & (c["task"] == task) & (c["action_space"] == space)]
+        sel = c[(c["phase"] == phase) & (c["task"] == task) & (c["action_space"] == space)
+                & c["seed"].isin(self.seeds)]
         out = {}
         for seed, g in sel.groupby("seed"):
             run_dir = self.plan.runs_dir / phase / task / space / f"s{int(seed)}"
@@ -1042,7 +1091,7 @@ def run_values(data: _Data, statistic: str, phase: str, task: str, space: str,
         return out
     if statistic == "stiffness_rise":
         out = {}
-        for seed in data.plan.seeds:
+        for seed in data.seeds:
             path = data.plan.runs_dir / phase / task / space / f"s{seed}" / "stiffness_rise.json"
             value = _read_json(path)
             if value is not None and value.get("value") is not None:
@@ -1082,7 +1131,7 @@ def _phase2_skipped(data: _Data, claim: dict, cond: dict, space: str
     plan = data.plan
     if "phase2" not in plan.data or space not in plan.data["phase2"]["action_spaces"]:
         return None
-    items = [x for seed in plan.seeds for x in _phase_items(plan, "phase2", seed)
+    items = [x for seed in data.seeds for x in _phase_items(plan, "phase2", seed)
              if x.task == claim["task"] and x.action_space == space]
     if not items:
         return None
