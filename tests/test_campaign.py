@@ -48,7 +48,8 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
     plan = load_plan(PLAN_PATH)
     items = work_items(plan)
     every = [it for it in items if it.kind != "eval"]
-    trains = [it for it in every if it.seed in plan.seeds]  # tranche 1: seeds 0-2
+    trains = [it for it in every if it.seed in plan.seeds  # tranche 1: seeds 0-2
+              and not it.phase.startswith("lineage")]
     assert every[:len(trains)] == trains  # tranche 1 first, as it ran
     assert len([t for t in trains if t.phase == "phase1"]) == 72
     assert len([t for t in trains if t.phase == "ablation"]) == 6
@@ -75,13 +76,28 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
     assert p2.task_options["energy_penalty"] == plan.data["phase2"]["energy_penalty"]
     # tranche 2's first arm: paper_text seeds 3-4 of door and path following, round-robin over
     # its seeds, with phase 2 continuing the same seed's phase-1 run
-    later = every[len(trains):]
+    later = every[len(trains):len(trains) + 48]
     assert [t.seed for t in later] == [3] * 24 + [4] * 24
     assert {(t.phase, t.task) for t in later} == {("phase1", "path_following"),
                                                    ("phase1", "door"),
                                                    ("phase2", "path_following")}
     assert all(t.task_options == {} for t in later if t.phase == "phase1")
     assert len({t.id for t in every}) == len(every)
+    # then the lineage arms: door and path following (5 seeds, phase 2), the wiping proof,
+    # the other lineage wiping cells, and paper_text wiping seeds 3-4
+    lineage = [t for t in every if t.phase.startswith("lineage")]
+    state = [t for t in lineage if t.task != "wiping"]
+    assert len(state) == 5 * (16 + 8) and {t.seed for t in state} == set(range(5))
+    assert all(t.task_options["settings"] == "lineage" for t in lineage)
+    wipe = [t for t in lineage if t.task == "wiping"]
+    assert wipe[0].id == "lineage_phase1/wiping/vices/s0" and len(wipe) == 40
+    assert wipe[0].task_options == {"settings": "lineage", "observation": "image"}
+    p2 = next(t for t in state if t.phase == "lineage_phase2")
+    assert p2.kind == "continue" and p2.task_options["energy_penalty"] == 7.5
+    assert campaign.gate_spec(plan, wipe[1])["run"] == "lineage_phase1/wiping/vices/s0"
+    assert campaign.gate_spec(plan, wipe[0])["run"] == "phase1/wiping/vices/s0"  # tranche 1's
+    assert [t.id for t in every[-16:]] == [f"phase1/wiping/{sp}/s{seed}" for seed in (3, 4)
+                                           for sp in plan.data["phase1"]["action_spaces"]]
 
 
 def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
@@ -98,7 +114,11 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
     summary = status_summary(status).set_index(["phase", "task"])
     assert list(summary.index) == [("phase1", "wiping"), ("phase1", "path_following"),
                                    ("phase1", "door"), ("ablation", "door"),
-                                   ("ablation", "wiping"), ("phase2", "path_following")]
+                                   ("ablation", "wiping"), ("phase2", "path_following"),
+                                   ("lineage_phase1", "path_following"),
+                                   ("lineage_phase1", "door"),
+                                   ("lineage_phase2", "path_following"),
+                                   ("lineage_phase1", "wiping")]
     # door: tranche 1's 3 seeds and tranche 2's seeds 3-4 (paper_text)
     assert summary.loc[("phase1", "door")].to_dict() == {
         "runs": "0/40", "evaluations": "0/260", "skipped_runs": 0, "skipped_evaluations": 20,

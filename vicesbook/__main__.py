@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     from vicesbook.rl.toy import TOYS
     from vicesbook.robots.specs import ARMS, PROXY_ARMS
     from vicesbook.tasks import TASKS
+    from vicesbook.tasks.settings import PRESETS_NAMES as SETTINGS_PRESETS
 
     tasks, spaces, robots, profiles = list(TASKS), list(ACTION_SPACES), list(ARMS), list(PROFILES)
     parser = argparse.ArgumentParser(prog="python -m vicesbook", description=__doc__,
@@ -76,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
                    help='JSON object of task options, e.g. \'{"observation": "lowdim"}\'')
     t.add_argument("--ppo", type=_json, default={}, help="JSON object of PPOConfig overrides")
     t.add_argument("--profile", choices=profiles, default="paper", help="controller profile")
+    t.add_argument("--settings", choices=SETTINGS_PRESETS, default=None,
+                   help="task settings preset (default paper_text; lineage: the authors' task "
+                        "code; see vicesbook.tasks.settings)")
 
     e = sub.add_parser("evaluate", help="evaluate a checkpoint on any robot",
                        formatter_class=_Formatter, epilog=EPILOG)
@@ -88,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="seed of the first episode (then +1 per episode)")
     e.add_argument("--video", default=None, help="write the first episode as mp4")
     e.add_argument("--csv", default=None, help="write per-episode results")
+    e.add_argument("--settings", choices=SETTINGS_PRESETS, default=None,
+                   help="evaluate under these task settings (default: the checkpoint's)")
 
     s = sub.add_parser("sweep", help="run a grid of trainings; skips finished runs",
                        formatter_class=_Formatter, epilog=EPILOG)
@@ -116,16 +122,24 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "train":
             from vicesbook.experiments.train import train
+            options = dict(args.task_options)
+            if args.settings is not None:
+                if options.get("settings", args.settings) != args.settings:
+                    raise ValueError(f"--settings {args.settings} contradicts --task-options "
+                                     f"settings={options['settings']!r}")
+                options["settings"] = args.settings
             table = train(args.task, args.robot, args.action_space, args.seed, args.steps,
                           args.out, resume=args.resume, workers=args.workers,
-                          task_options=args.task_options, ppo_options=args.ppo,
+                          task_options=options, ppo_options=args.ppo,
                           profile=args.profile, extend=args.extend)
             last = table.iloc[-1]
             print(f"trained {int(last['env_steps'])} steps: return {last['episode/return']:.2f}, "
                   f"success {last['episode/success']:.3f}; table: {args.out}/metrics.csv")
         elif args.command == "evaluate":
             from vicesbook.experiments.evaluate import evaluate
-            table = evaluate(args.checkpoint, args.robot, args.episodes, args.seed, args.video)
+            table = evaluate(args.checkpoint, args.robot, args.episodes, args.seed, args.video,
+                             task_options=({"settings": args.settings} if args.settings
+                                           else None))
             cols = [c for c in ("success", "return", "energy", "force_mean_contact", "force_max",
                                 "joint_limit_hits") if c in table]
             print(table[cols].describe().loc[["mean", "std", "min", "max"]].to_string())

@@ -43,6 +43,13 @@ so every joint reaches 63 % of a velocity step in ~T whatever its link inertia.
 ``torque_limits``: ``model`` = the MJCF motors' ctrlrange (robosuite's, hence the paper's: Panda
 80 N m on joints 1-5); ``datasheet`` = the manufacturer's (Panda 87 N m joints 1-4, 12 N m joints
 5-7). The controller saturates at the chosen limits.
+
+The bias torque. Every joint-space law here adds the bias torque h(q, qdot) (gravity and
+Coriolis, MuJoCo's ``qfrc_bias``) to its output, as the end-effector laws do, although the
+paper's equations 2-4 write none. The authors' code does the same: their arm environment sends
+``ctrl = qfrc_bias + torques`` for every controller (``SawyerEnv._pre_action`` with
+``use_osc_controller``, the robosuite vices_iros19 fork), so no profile field is needed to run
+their law; the notebooks' derivations say so where they drop h.
 """
 
 from __future__ import annotations

@@ -236,18 +236,38 @@ def gate_conditions(spec: dict) -> list[tuple[str, str, float, str]]:
     return out
 
 
+def item_arm(plan: Plan, item: Item) -> dict | None:
+    """The first ``[[tranche2.arms]]`` entry whose phases, tasks, seeds (and action spaces, if
+    it names them) hold ``item``'s run; None for tranche 1's runs."""
+    for arm in arms(plan):
+        if (item.phase in arm["phases"] and item.task in arm["tasks"]
+                and item.seed in arm["seeds"]
+                and item.action_space in arm.get("action_spaces", [item.action_space])):
+            return arm
+    return None
+
+
+def gate_spec(plan: Plan, item: Item) -> dict | None:
+    """The gate that holds ``item``'s run: its arm's own ``gate`` if it has one, else
+    ``order.gates.<task>`` (tranche 1's)."""
+    arm = item_arm(plan, item)
+    if arm is not None and "gate" in arm:
+        return arm["gate"]
+    return plan.data.get("order", {}).get("gates", {}).get(item.task)
+
+
 def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     """Whether ``order.gates`` lets a training item of this task start: a gate names a proof run
     and conditions that must hold once it is finished, before the task's other runs may spend
     CPU: on its training curves (each curve's mean over the last ``window`` iterations, e.g.
     wiped fraction at least 0.7) or on its deterministic Panda evaluation (the episodes' mean,
     e.g. contact force below 40 N); see :func:`gate_conditions`."""
-    spec = plan.data.get("order", {}).get("gates", {}).get(item.task)
+    spec = gate_spec(plan, item)
     if not spec or item.kind == "eval" or item.run_id == spec["run"]:
         return True, ""
     proof = next((x for x in training_items(plan) if x.id == spec["run"]), None)
     if proof is None:
-        raise ValueError(f"plan order.gates.{item.task} names an unknown run {spec['run']!r}")
+        raise ValueError(f"plan gate of {item.id} names an unknown run {spec['run']!r}")
     run_dir = proof.run_dir(plan)
     if not (run_dir / "done.json").exists():
         return False, f"waits for the proof run {proof.id}"
@@ -531,7 +551,7 @@ def _prerequisite(plan: Plan, item: Item) -> str:
         return item.run_id
     if item.kind == "continue":
         return f"eval:{_source_item(plan, item).id}:panda"
-    spec = plan.data.get("order", {}).get("gates", {}).get(item.task)
+    spec = gate_spec(plan, item)
     if spec and item.run_id != spec["run"]:
         evaluation = any(source == "evaluation" for *_, source in gate_conditions(spec))
         return f"eval:{spec['run']}:panda" if evaluation else spec["run"]

@@ -96,8 +96,14 @@ def stiffness_rise(trace: pd.DataFrame, via_offsets: np.ndarray, window: int = 1
 
 def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 20,
              seed: int = 10_000, video: str | Path | None = None,
-             action_space: str | None = None, trace: bool = False):
+             action_space: str | None = None, trace: bool = False,
+             task_options: dict | None = None):
     """Per-episode success, return, energy, force for a checkpoint on ``robot``.
+
+    ``task_options`` override the checkpoint's task options for this evaluation only, e.g.
+    ``{"settings": "lineage"}`` or a settings dict with one field changed (a re-analysis:
+    ``{"settings": {**PRESETS["door"]["paper_text"].to_dict(), "unsafe_success": "zero"}}``);
+    the observation and action interfaces are the same under every settings preset.
 
     ``action_space``, if given, must equal the checkpoint's (a policy only makes sense in the
     action space it was trained in): a mismatch is an error naming both. ``trace=True`` also
@@ -112,6 +118,8 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
                          f"it cannot be evaluated in {action_space!r}")
     trained_on = spec["robot"]
     spec["robot"] = robot or trained_on
+    if task_options:
+        spec["options"] = {**spec.get("options", {}), **task_options}
     env_spec = EnvSpec(**spec)
     version = code_version()
     rows, starts, steps = [], set(), []

@@ -46,6 +46,7 @@ from tqdm.auto import tqdm
 from vicesbook.experiments.provenance import code_version, portable_path, software
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
+from vicesbook.tasks.settings import SETTINGS_CLASSES, resolve_settings
 
 PROFILES = ("paper", "vicesbook")
 DEADLINE_MARGIN = 1.25  # an iteration is started only if 1.25 x its estimated time fits
@@ -274,6 +275,8 @@ def _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progres
     try:
         meta = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
                 "code_version": code_version(), "software": software()}
+        if task in SETTINGS_CLASSES:  # every field of the task settings the run trains under
+            meta["task_settings"] = resolve_settings(task, spec.options.get("settings")).to_dict()
         if ckpt is not None and "branched_from" in ckpt:
             meta["branched_from"] = ckpt["branched_from"]
         atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2, default=str).encode())

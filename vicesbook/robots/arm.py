@@ -31,6 +31,9 @@ class Arm(composer.Entity):
 
     def _build(self, robot: str = "panda", tool: Tool | str | None = None) -> None:
         self._spec: ArmSpec = arm_spec(robot)
+        # the pose set_home puts the arm in: the spec's nominal start unless a task changes it
+        # (the lineage door's on_handle start), before the model is compiled
+        self.home_qpos = tuple(float(x) for x in self._spec.home_qpos)
         self._mjcf_root = mjcf.from_path(str(robosuite_assets() / self._spec.xml))
         self._mjcf_root.model = self._spec.name
         self._joints = [self._mjcf_root.find("joint", j) for j in self._spec.joints]
@@ -147,8 +150,9 @@ class Arm(composer.Entity):
         ]
 
     def set_home(self, physics, qpos=None) -> None:
-        """Put the arm at rest at ``qpos`` (default: the nominal start configuration)."""
-        qpos = np.asarray(self._spec.home_qpos if qpos is None else qpos, dtype=float)
+        """Put the arm at rest at ``qpos`` (default: ``home_qpos``, the nominal start
+        configuration unless a task set another)."""
+        qpos = np.asarray(self.home_qpos if qpos is None else qpos, dtype=float)
         physics.bind(self._joints).qpos = qpos
         physics.bind(self._joints).qvel = 0.0
         physics.bind(self._actuators).ctrl = 0.0

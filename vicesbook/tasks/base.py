@@ -67,7 +67,9 @@ from vicesbook.robots.arm import INTEGRATOR, PHYSICS_TIMESTEP, Arm
 
 CONTROL_TIMESTEP = 0.05  # s, 20 Hz policy (paper, section V)
 BASE_POS = (0.0, 0.0, 0.9)  # m: the arm's base on a 0.9 m pedestal above the floor
-JOINT_LIMIT_MARGIN = 0.01  # rad: closer than this to a joint's range end counts as a limit hit
+# rad: closer than this to a joint's range end counts as a limit hit (the paper_text settings;
+# the lineage settings use 0.1, see vicesbook.tasks.settings)
+JOINT_LIMIT_MARGIN = 0.01
 PAYLOAD = 40.0  # N: the robot's payload, above which forces are penalised (paper, section V)
 START_NOISE = 0.02  # rad: joint noise of the start pose (robosuite's default initialisation noise)
 # m: a contact torque tau counts as the force tau / 0.05 m: the force at the tool centre point
@@ -262,6 +264,28 @@ class ContactForceMeter:
             total += f_world if a_on_b[i] else -f_world
         return total
 
+    def net_wrench(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(force, torque)``: the net contact force that side ``a`` applies to side ``b``
+        (N, world frame, as :meth:`net_force`) and its torque about ``point`` (N m, including
+        the contacts' own torques where their condim carries them). What a force-torque sensor
+        between the two sides reads of the contacts, once."""
+        d = self._d
+        force, torque = np.zeros(3), np.zeros(3)
+        if d.ncon == 0:
+            return force, torque
+        contact = d.contact
+        g1, g2 = contact.geom1, contact.geom2
+        a_on_b = self._in_a[g1] & self._in_b[g2]
+        relevant = a_on_b | (self._in_b[g1] & self._in_a[g2])
+        for i in np.flatnonzero(relevant):
+            mujoco.mj_contactForce(self._m, d, int(i), self._f6)
+            frame = contact.frame[i].reshape(3, 3)
+            sign = 1.0 if a_on_b[i] else -1.0
+            f_world = sign * (self._f6[:3] @ frame)
+            force += f_world
+            torque += np.cross(contact.pos[i] - point, f_world) + sign * (self._f6[3:] @ frame)
+        return force, torque
+
     def measure(self) -> tuple[float, float]:
         """``(F, F_normal)`` over the active contacts between the two sets, N.
 
@@ -326,6 +350,12 @@ class ControlledTask(composer.Task):
     # harshest termination penalty, so that diverging never costs less than failing
     DIVERGENCE_PENALTY: float = 0.0
 
+    # the settings object of the task (vicesbook.tasks.settings); subclasses set it before
+    # calling this __init__; the default is the paper_text preset's shared fields
+    settings = None
+    # an arm-link contact ends the episode (wiping; the lineage door)
+    terminate_on_collision = False
+
     def __init__(self, robot: str, action_space: str, tool: str | None, time_limit: float,
                  terminate_on_joint_limit: bool = True,
                  action_space_options: dict | None = None,
@@ -335,6 +365,10 @@ class ControlledTask(composer.Task):
             raise ValueError(f"start_noise must be a finite standard deviation >= 0 rad, "
                              f"got {start_noise!r}")
         self.profile = resolve_profile(profile)
+        if self.settings is None:
+            from vicesbook.tasks.settings import _Settings
+            self.settings = _Settings(name="paper_text")
+        self.joint_limit_margin = float(self.settings.joint_limit_margin)
         self.start_noise = float(start_noise)
         self._arena = Arena()
         self._arm = Arm(robot=robot, tool=tool)
@@ -571,13 +605,21 @@ class ControlledTask(composer.Task):
             return
         q = physics.bind(self._arm.joints).qpos
         lo, hi = self._joint_range[:, 0], self._joint_range[:, 1]
-        self._joint_limit_now = bool(np.any((q < lo + JOINT_LIMIT_MARGIN) |
-                                            (q > hi - JOINT_LIMIT_MARGIN)))
+        margin = self.joint_limit_margin
+        self._joint_limit_now = bool(np.any((q < lo + margin) | (q > hi - margin)))
         m.joint_limit_hits += int(self._joint_limit_now)
         self._collision_now = self._collision_meter.any_contact()
         m.collisions += int(self._collision_now)
         self._update(physics)
         m.success = float(self._success(physics))
+        if self.settings.unsafe_success == "zero" and self.unsafe_stop_now():
+            m.success = 0.0  # an episode a joint limit or a collision ends scores nothing
+
+    def unsafe_stop_now(self) -> bool:
+        """Whether this control step ends the episode for safety: a joint limit (where it
+        terminates) or an arm-link contact (where it terminates)."""
+        return bool((self.terminate_on_joint_limit and self._joint_limit_now)
+                    or (self.terminate_on_collision and self._collision_now))
 
     def divergence_penalty(self) -> float:
         """The (positive) penalty of a diverging step; see ``DIVERGENCE_PENALTY``."""

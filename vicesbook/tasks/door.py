@@ -62,6 +62,7 @@ from vicesbook.control.ik import solve_ik
 from vicesbook.control.interpolation import rotate_quat
 from vicesbook.control.operational import orientation_error
 from vicesbook.tasks.base import START_NOISE, ControlledTask, joint_observables
+from vicesbook.tasks.settings import resolve_settings
 
 THETA_GOAL = np.deg2rad(60.0)  # rad, paper
 BONUS_TOLERANCE = np.deg2rad(5.0)  # rad, paper
@@ -79,13 +80,39 @@ DIVERGENCE_PENALTY = JOINT_LIMIT_PENALTY  # the harshest termination penalty of 
 TIME_LIMIT = 10.0  # s: 200 control steps
 START_OFFSET = 0.01  # m: the cage's start offset range along the bar and the fingers (caged)
 XYAXES_SIDE = [0.982, -0.189, 0, 0.083, 0.433, 0.898]  # camera looking at (0.5, 0.05, 0.95)
+# The authors' PandaDoor reward (settings reward="lineage"): final_reward, max_hinge_diff,
+# max_hinge_vel, door_shaped_reward, velocity_penalty
+LINEAGE_GOAL_REWARD = 500.0
+LINEAGE_GOAL_TOLERANCE = 0.05  # rad
+LINEAGE_GOAL_SPEED = 0.1  # rad/s
+LINEAGE_SHAPED_WEIGHT = 30.0  # per rad
+LINEAGE_VELOCITY_WEIGHT = 10.0  # per rad/s
+
+
+ON_HANDLE_ROBOTS = ("panda",)  # the authors start only their PandaDoor on the handle
+
+
+def on_handle_qpos(arm, margin: float) -> tuple[float, ...]:
+    """The lineage door's ``on_handle`` start (see DoorSettings): the Panda's home pose with
+    joint 7 ``margin`` rad (0.61) above its lower limit, q7 = -2.2877 rad. That is the side the
+    wrist turns towards when the cage turns with the leaf (our closed gripper is mounted at
+    another angle than the authors' Franka hand, so their +2.2877 rad mirrors to -2.2877 here):
+    a policy that turns the wrist with the door meets the limit after ~0.5 rad, one that holds
+    the tool's orientation opens the door (tests/test_task_settings.py). Other arms keep their
+    home pose: the authors' code starts only the Panda on the handle."""
+    q = list(arm.home_qpos)
+    if arm.spec.name not in ON_HANDLE_ROBOTS:
+        return tuple(q)
+    q[-1] = float(arm.joints[-1].range[0]) + float(margin)
+    return tuple(q)
 
 
 class Door(composer.Entity):
     """A hinged door leaf with a vertical bar handle; its origin is on the hinge axis at the
     height of the gripper's cage centre."""
 
-    def _build(self, name: str = "door") -> None:
+    def _build(self, name: str = "door", friction: float = HINGE_FRICTION,
+               damping: float = HINGE_DAMPING) -> None:
         self._root = mjcf.RootElement(model=name)
         wb = self._root.worldbody
         wb.add("geom", name="post", type="box", size=[0.02, 0.02, 0.45], pos=[0.01, 0.03, -0.1],
@@ -93,7 +120,7 @@ class Door(composer.Entity):
         self._leaf = wb.add("body", name="leaf")
         self._hinge = self._leaf.add("joint", name="hinge", type="hinge", axis=[0, 0, 1],
                                      range=[0.0, np.pi / 2], limited=True,
-                                     frictionloss=HINGE_FRICTION, damping=HINGE_DAMPING)
+                                     frictionloss=friction, damping=damping)
         self._leaf.add("geom", name="leaf", type="box", size=[0.01, 0.175, 0.4],
                        pos=[0.01, -0.19, -0.1], mass=4.0, rgba=[0.75, 0.6, 0.45, 1])
         self._leaf.add("geom", name="standoff", type="box", size=[STANDOFF / 2, 0.01, 0.01],
@@ -135,17 +162,30 @@ class DoorOpening(ControlledTask):
     def __init__(self, robot: str = "panda", action_space: str = "vices",
                  time_limit: float = TIME_LIMIT, action_space_options: dict | None = None,
                  profile=None, start_noise: float = START_NOISE,
-                 joint_observations: bool = False) -> None:
+                 joint_observations: bool = False, settings=None) -> None:
         self.joint_observations = joint_observations
+        # settings: "paper_text" (default), "lineage" or a DoorSettings (vicesbook.tasks.settings)
+        self.settings = resolve_settings("door", settings)
+        self.terminate_on_collision = self.settings.arm_contact == "terminate"
         super().__init__(robot, action_space, tool="closed_gripper", time_limit=time_limit,
                          terminate_on_joint_limit=True, action_space_options=action_space_options,
                          profile=profile, start_noise=start_noise)
+        if self.settings.start == "on_handle":
+            self._arm.home_qpos = on_handle_qpos(self._arm, self.settings.on_handle_margin)
 
     video_camera = "door_side"
     DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
 
+    def divergence_penalty(self) -> float:
+        # at least the harshest termination penalty of the settings (lineage: the arm contact's)
+        terminal = (self.settings.arm_contact_penalty
+                    if self.settings.arm_contact == "terminate" or self.settings.reward == "lineage"
+                    else 0.0)
+        return float(max(DIVERGENCE_PENALTY, terminal))
+
     def _build_scene(self) -> None:
-        self.door = Door()
+        self.door = Door(friction=self.settings.hinge_friction,
+                         damping=self.settings.hinge_damping)
         self._door_frame = self._arena.attach(self.door)
         # from the side of the leaf: the cage, the handle and the opening door in view
         self._arena.mjcf_model.worldbody.add(
@@ -174,6 +214,9 @@ class DoorOpening(ControlledTask):
             physics.forward()
             noisy = self.controller.reader.read_kinematics(physics.data.ptr)
             offset = np.array([0.0, *random_state.uniform(-START_OFFSET, START_OFFSET, 2)])
+            if self.settings.start == "on_handle":
+                # the cage turned with the last joint: the fingers' width is the tool's y axis
+                offset = offset[1] * self._ee_home_rot[:, 1] + np.array([0.0, 0.0, offset[2]])
             solve_ik(self.controller, self.ee_home + offset, noisy[1])
 
     def door_angle(self, physics) -> float:
@@ -183,14 +226,56 @@ class DoorOpening(ControlledTask):
         theta = self.door_angle(physics)
         err, err_prev = abs(theta - THETA_GOAL), abs(self._theta_prev - THETA_GOAL)
         self._theta_prev = theta
+        st = self.settings
+        if st.reward == "lineage":
+            self._terms = self._lineage_terms(physics, theta, err)
+            return
         terms = {
             "progress": PROGRESS_WEIGHT * (err_prev - err) / THETA_GOAL,
             "bonus": BONUS if err < BONUS_TOLERANCE else 0.0,
-            "force": -FORCE_WEIGHT * self.step_force_excess,
-            "collision": -COLLISION_PENALTY if self._collision_now else 0.0,
+            "force": -self.force_penalty_now(),
+            "collision": -st.arm_contact_penalty if self._collision_now else 0.0,
             "joint_limit": -JOINT_LIMIT_PENALTY if self._joint_limit_now else 0.0,
         }
         self._terms = terms
+
+    def wrist_wrench(self) -> tuple[float, float]:
+        """``(|F|, |tau|)``: the net contact force (N) the robot applies to the door and its
+        torque about the tool centre point (N m), now: a wrist force-torque sensor's reading of
+        the contacts, once per control step, as the authors' door reads its sensor."""
+        force, torque = self._force_meter.net_wrench(self.controller.read_state().ee_pos_world)
+        return float(np.linalg.norm(force)), float(np.linalg.norm(torque))
+
+    def force_penalty_now(self) -> float:
+        """This step's force penalty (>= 0) under the settings' ``force_penalty`` form."""
+        st = self.settings
+        if st.force_penalty == "excess_mean":
+            return st.force_weight * self.step_force_excess
+        force, torque = self.wrist_wrench()
+        penalty = st.force_weight * force if force > st.force_threshold else 0.0
+        if torque > 0.1 * st.force_threshold:
+            penalty += 10.0 * st.force_weight * torque
+        return penalty
+
+    def _lineage_terms(self, physics, theta: float, err: float) -> dict[str, float]:
+        """The authors' PandaDoor reward (see DoorSettings): an arm contact or a joint limit
+        gives the collision penalty instead of every other term."""
+        st = self.settings
+        theta_dot = float(self._hinge.qvel[0])
+        terms = {"goal": 0.0, "shaped": 0.0, "velocity": 0.0, "force": 0.0, "unsafe": 0.0}
+        if self._collision_now or self._joint_limit_now:
+            terms["unsafe"] = -st.arm_contact_penalty
+            return terms
+        terms["force"] = -self.force_penalty_now()
+        if err < LINEAGE_GOAL_TOLERANCE and abs(theta_dot) < LINEAGE_GOAL_SPEED:
+            terms["goal"] = LINEAGE_GOAL_REWARD
+        else:
+            terms["shaped"] = LINEAGE_SHAPED_WEIGHT * (THETA_GOAL - err)
+            terms["velocity"] = -LINEAGE_VELOCITY_WEIGHT * theta_dot
+        return terms
+
+    def _should_terminate(self, physics) -> bool:
+        return bool(self.terminate_on_collision and self._collision_now)
 
     def _reward(self, physics):
         return sum(self._terms.values()), self._terms
@@ -223,7 +308,10 @@ def scripted_policy(env, lead: float = np.deg2rad(15.0)):
     limit = space.field("delta_pos").high
     delta_pos = np.clip(target - state.ee_pos_world, -limit, limit)
     # orientation: the home tool frame turned by the door angle about z
-    home_quat = np.array([0.0, 1.0, 0.0, 0.0])  # x forward, z down (see ArmSpec.tool_mount_quat)
+    # the tool's home orientation (paper_text: x forward, z down, see ArmSpec.tool_mount_quat;
+    # the on_handle start turns it about the vertical)
+    home_quat = (np.array([0.0, 1.0, 0.0, 0.0]) if task.settings.start == "home"
+                 else task.ee_home_quat)
     goal_quat = rotate_quat(np.array([0.0, 0.0, theta]), home_quat)
     ori_limit = space.field("delta_ori").high
     delta_ori = np.clip(orientation_error(goal_quat, state.ee_quat_world), -ori_limit, ori_limit)

@@ -48,6 +48,7 @@ import numpy as np
 from dm_control.composer.observation import observable
 
 from vicesbook.tasks.base import CONTROL_TIMESTEP, START_NOISE, ControlledTask, joint_observables
+from vicesbook.tasks.settings import PRESETS, resolve_settings
 
 # Via-point offsets from the nominal end-effector start, m: a 30 cm x 20 cm loop in the y-z plane
 # (constant x), the first one off the start so that the arm must move to score.
@@ -66,6 +67,7 @@ DIVERGENCE_PENALTY = HIT_BONUS  # no termination penalty here: a via-point's wor
 # enough that saving energy pays, small enough that a via-point (10) is worth more than the
 # energy of the whole episode's first 40 % . (The previous 0.01 gave -3.7 against 108: 3 %.)
 PHASE2_ENERGY_PENALTY = 0.075
+PAPER_TEXT = PRESETS["path_following"]["paper_text"]
 
 
 def first_segment_within(points: np.ndarray, center: np.ndarray, radius: float) -> int | None:
@@ -84,13 +86,19 @@ class PathFollowing(ControlledTask):
     """Path following with any robot and action space (no tool, no contact)."""
 
     def __init__(self, robot: str = "panda", action_space: str = "vices",
-                 energy_penalty: float = 0.0, time_limit: float = TIME_LIMIT,
+                 energy_penalty: float = 0.0, time_limit: float | None = None,
                  action_space_options: dict | None = None, profile=None,
-                 start_noise: float = START_NOISE, joint_observations: bool = False) -> None:
+                 start_noise: float = START_NOISE, joint_observations: bool = False,
+                 settings=None) -> None:
         self.energy_penalty = energy_penalty
         self.joint_observations = joint_observations
         self.n_hit = 0
         self._terms: dict[str, float] = {}
+        # settings: "paper_text" (default), "lineage" or a PathSettings (vicesbook.tasks.settings);
+        # time_limit (s) defaults to the settings' horizon (paper_text 200 steps = TIME_LIMIT)
+        self.settings = resolve_settings("path_following", settings)
+        if time_limit is None:
+            time_limit = self.settings.horizon_steps * CONTROL_TIMESTEP
         super().__init__(robot, action_space, tool=None, time_limit=time_limit,
                          terminate_on_joint_limit=False,
                          action_space_options=action_space_options, profile=profile,
@@ -103,7 +111,7 @@ class PathFollowing(ControlledTask):
         done = max(self.meters.steps - 1, 0)
         steps_total = int(round(self.time_limit / CONTROL_TIMESTEP))
         per_step = self.step_start_energy / max(done, 1)
-        return float(DIVERGENCE_PENALTY
+        return float(self.settings.hit_bonus
                      + self.energy_penalty * per_step * max(steps_total - done, 0))
 
     def _build_scene(self) -> None:
@@ -136,6 +144,9 @@ class PathFollowing(ControlledTask):
         """Check the next via-point and compute this step's reward terms."""
         terms = {"dense": 0.0, "hit": 0.0, "complete": 0.0, "energy": 0.0}
         n = len(self.via_points)
+        if self.settings != PAPER_TEXT:  # any other settings (the paper_text path below as run)
+            self._update_settings(physics, terms)
+            return
         if self.n_hit < n:
             # the path swept during the step: the tool at each substep, then at the step's end
             path = np.vstack((self.substep_ee_pos, self._ee(physics)))
@@ -158,6 +169,47 @@ class PathFollowing(ControlledTask):
         self._energy_before = self.meters.energy
         terms["energy"] = -self.energy_penalty * step_energy
         self._terms = terms
+
+    def _update_settings(self, physics, terms: dict) -> None:
+        """``_update``'s reward terms under any settings other than paper_text (the lineage:
+        the authors' FreeSpaceTrajEnv reward, see PathSettings)."""
+        st = self.settings
+        n = len(self.via_points)
+        steps_total = int(round(self.time_limit / CONTROL_TIMESTEP))
+        hit_now = False
+        if self.n_hit < n:
+            if st.hit_check == "swept":
+                path = np.vstack((self.substep_ee_pos, self._ee(physics)))
+                start = 0
+                while self.n_hit < n:
+                    i = first_segment_within(path[start:], self.via_points[self.n_hit],
+                                             HIT_RADIUS)
+                    if i is None:
+                        break
+                    start += i
+                    self._mark_hit(physics, terms)
+                    hit_now = True
+            elif self.distance_to_next(physics) < HIT_RADIUS:
+                self._mark_hit(physics, terms)
+                hit_now = True
+            if self.n_hit == n and hit_now:
+                terms["complete"] = st.completion_bonus_per_step * (steps_total - self.meters.steps)
+        if self.n_hit < n or st.after_completion == "last_point":
+            # lineage: the step of a hit earns the hit bonus instead of the dense term
+            if not (hit_now and st.dense == "tanh"):
+                d = (self.distance_to_next(physics) if self.n_hit < n else
+                     float(np.linalg.norm(self._ee(physics) - self.via_points[-1])))
+                terms["dense"] = (st.dense_weight / (1.0 + d / DENSE_SCALE) if st.dense == "inverse"
+                                  else st.dense_weight * (1.0 - np.tanh(5.0 * d)))
+        step_energy = self.meters.energy - self._energy_before
+        self._energy_before = self.meters.energy
+        terms["energy"] = -self.energy_penalty * step_energy
+        self._terms = terms
+
+    def _mark_hit(self, physics, terms: dict) -> None:
+        terms["hit"] += self.settings.hit_bonus
+        physics.bind(self._markers[self.n_hit]).rgba = [0.2, 0.8, 0.3, 0.5]
+        self.n_hit += 1
 
     def _reward(self, physics):
         return sum(self._terms.values()), self._terms

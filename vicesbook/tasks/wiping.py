@@ -86,6 +86,7 @@ from vicesbook.robots.tools import pad_solref
 from vicesbook.tasks.base import (PAYLOAD, START_NOISE, ContactForceMeter, ControlledTask,
                                   joint_observables)
 from vicesbook.tasks.rendering import update_scene_culled
+from vicesbook.tasks.settings import PRESETS, resolve_settings
 
 N_ELEMENTS = 30
 ELEMENT_RADIUS = 0.015  # m
@@ -113,6 +114,8 @@ FORCE_PENALTIES = ("lineage", "excess")
 FORCE_PER_NEWTON = 0.001  # 1/N per step, force_penalty="lineage": 0.05 / 50 of the lineage
 FORCE_WEIGHT = 0.05  # per payload of excess per step, force_penalty="excess"
 UNSAFE_PENALTY = 10.0
+LINEAGE_PRESSING_PER_NEWTON = 0.01  # the authors' pressing reward: wipe_contact_reward + 0.01 |F|
+PAPER_TEXT = PRESETS["wiping"]["paper_text"]
 DIVERGENCE_PENALTY = UNSAFE_PENALTY  # the harshest termination penalty of the task
 TIME_LIMIT = 15.0  # s: 300 control steps
 IMAGE_SIZE = 48  # px
@@ -206,7 +209,20 @@ class SurfaceWiping(ControlledTask):
                  image_pipeline: str = "sim", table_drop: float | None = None,
                  table_friction: float | None = None,
                  start_offset: tuple[float, float] | None = None,
-                 force_penalty: str = "lineage", force_weight: float | None = None) -> None:
+                 force_penalty: str | None = None, force_weight: float | None = None,
+                 settings=None) -> None:
+        # settings: "paper_text" (default), "lineage" or a WipingSettings
+        # (vicesbook.tasks.settings); force_penalty / force_weight are the paper_text force
+        # penalty's options (force_penalty None: "lineage"), which settings with their own
+        # penalty form (lineage: over_max) do not take
+        self.settings = resolve_settings("wiping", settings)
+        if self.settings.force_penalty != "task_option" and (force_penalty is not None
+                                                              or force_weight is not None):
+            raise ValueError(f"force_penalty / force_weight are the paper_text penalty's options; "
+                             f"the {self.settings.name} settings charge force by their own "
+                             f"force_penalty={self.settings.force_penalty!r} and force_weight="
+                             f"{self.settings.force_weight} (change them with settings=...)")
+        force_penalty = "lineage" if force_penalty is None else force_penalty
         if force_penalty not in FORCE_PENALTIES:
             raise ValueError(f"unknown force_penalty {force_penalty!r}; choose one of "
                              f"{', '.join(FORCE_PENALTIES)}")
@@ -237,6 +253,7 @@ class SurfaceWiping(ControlledTask):
         self.joint_observations = joint_observations
         self.wiped = np.zeros(N_ELEMENTS, bool)
         self.stain_xy = np.zeros((N_ELEMENTS, 2))
+        self._force_window_rule = self.settings.wipe_rule == "force_window"
         super().__init__(robot, action_space, tool="wiping_tool", time_limit=time_limit,
                          terminate_on_joint_limit=True, action_space_options=action_space_options,
                          profile=profile, start_noise=start_noise)
@@ -258,6 +275,11 @@ class SurfaceWiping(ControlledTask):
                 xyaxes=[s, -c, 0, c, s, 0.01], fovy=45)
 
     DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
+    terminate_on_collision = True  # an arm-link contact with the table ends the episode
+
+    def divergence_penalty(self) -> float:
+        return float(max(DIVERGENCE_PENALTY, self.settings.unsafe_penalty))
+
     # leave the geoms outside the camera's view out of its scene: the same image, bit for bit,
     # the Panda's in 0.6 of the time (vicesbook.tasks.rendering); False renders every geom
     cull_outside_view = True
@@ -323,7 +345,7 @@ class SurfaceWiping(ControlledTask):
                     pad_rot: np.ndarray) -> None:
         """Wipe the elements under the pad (its pose ``pad_pos``, ``pad_rot``) if it pressed hard
         enough over the window."""
-        if window_normal_force < WIPE_FORCE_THRESHOLD:
+        if window_normal_force < self.settings.wipe_threshold:
             return
         rel = np.column_stack((self.stain_xy - pad_pos[:2], np.zeros(N_ELEMENTS))) @ pad_rot
         under = (np.abs(rel[:, 0]) <= PAD_HALF) & (np.abs(rel[:, 1]) <= PAD_HALF)
@@ -341,7 +363,7 @@ class SurfaceWiping(ControlledTask):
         self.pad_normal_force = normal
         self._pad_contact_substeps += total > 0.0
         self._window_normal += normal
-        if (k + 1) % WIPE_CHECK_EVERY == 0:
+        if (k + 1) % WIPE_CHECK_EVERY == 0 and self._force_window_rule:
             self._wipe_check(self._window_normal / WIPE_CHECK_EVERY, pad_pos, pad_rot)
             self._window_normal = 0.0
 
@@ -365,7 +387,65 @@ class SurfaceWiping(ControlledTask):
             self._pad_substep(k, float(total[k]), float(normal[k]), record.geom_pos[k, 0],
                               record.geom_mat[k, 0].reshape(3, 3))
 
+    def _proximity_wipe(self, physics) -> None:
+        """The proximity rule (settings ``wipe_rule="proximity"``, the authors' WipeForceEnv):
+        with the pad touching the table now, wipe every element whose centre lies less than
+        ``settings.proximity`` (2 cm) above the pad's face plane and inside its footprint."""
+        if not self._pad_contact.any_contact():
+            return
+        site = physics.bind(self._arm.ee_site)  # the tcp: the pad's face centre
+        rot = site.xmat.reshape(3, 3)
+        elements = np.column_stack((self.stain_xy, np.full(N_ELEMENTS, self.table_height
+                                                           + ELEMENT_HALF_HEIGHT)))
+        rel = elements - site.xpos
+        above = rel @ -rot[:, 2]  # the tool's z axis points out of the face, into the table
+        inside = np.all(np.abs(rel @ rot[:, :2]) <= PAD_HALF, axis=1)
+        newly = (above > 0.0) & (above < self.settings.proximity) & inside & ~self.wiped
+        if newly.any():
+            self.wiped |= newly
+            rgba = np.array(self._elements.rgba)
+            rgba[newly, 3] = 0.0
+            self._elements.rgba = rgba
+
+    def pad_force_now(self) -> float:
+        """|F|: the norm of the net contact force between the pad and the table now (N), the
+        wrist sensor's reading the authors' rewards use, once per control step."""
+        return float(np.linalg.norm(self._pad_contact.net_force()))
+
+    def _update_settings(self, physics) -> None:
+        """``_update`` under any settings other than paper_text (lineage: the authors'
+        WipeForceEnv reward, see WipingSettings)."""
+        st = self.settings
+        if st.wipe_rule == "proximity":
+            self._proximity_wipe(physics)
+        n_wiped = int(self.wiped.sum())
+        newly = n_wiped - self._wiped_before
+        self._wiped_before = n_wiped
+        unsafe = self._joint_limit_now or self._collision_now
+        terms = {"wipe": 0.0, "complete": 0.0, "contact": 0.0, "pressing": 0.0, "force": 0.0,
+                 "unsafe": -st.unsafe_penalty if unsafe else 0.0}
+        if unsafe and st.unsafe_replaces:
+            self._terms = terms
+            return
+        terms["wipe"] = st.wipe_reward * newly
+        terms["complete"] = st.completion_bonus if (newly and n_wiped == N_ELEMENTS) else 0.0
+        terms["contact"] = (st.contact_reward * self._pad_contact_substeps
+                            / self.controller.n_substeps)
+        force = self.pad_force_now()
+        if st.force_penalty == "over_max" and force > st.pressure_max:
+            terms["force"] = -st.force_weight * force
+        elif st.force_penalty == "task_option":
+            terms["force"] = -self.force_weight * (self.step_force_over
+                                                   if self.force_penalty == "lineage"
+                                                   else self.step_force_excess)
+        if st.pressing_reward > 0 and st.touch_threshold < force <= st.pressure_max:
+            terms["pressing"] = st.pressing_reward + LINEAGE_PRESSING_PER_NEWTON * force
+        self._terms = terms
+
     def _update(self, physics) -> None:
+        if self.settings != PAPER_TEXT:
+            self._update_settings(physics)
+            return
         n_wiped = int(self.wiped.sum())
         newly = n_wiped - self._wiped_before
         self._wiped_before = n_wiped

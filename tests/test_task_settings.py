@@ -1,0 +1,268 @@
+"""Task settings presets (vicesbook.tasks.settings): paper_text is tranche 1's task, bit for
+bit; every lineage field does what the authors' task code does, on scripted episodes."""
+
+import numpy as np
+import pytest
+
+from vicesbook.control.operational import orientation_error
+from vicesbook.robots import ARMS
+from vicesbook.tasks import door, make, path_following, wiping
+from vicesbook.tasks.settings import (PRESETS, DoorSettings, PathSettings, WipingSettings,
+                                      resolve_settings)
+
+
+def _run(env, policy, limit=10_000):
+    ts = env.reset()
+    steps, rewards, terms = 0, [], []
+    while not ts.last() and steps < limit:
+        ts = env.step(policy(env))
+        steps += 1
+        rewards.append(ts.reward)
+        terms.append(dict(env.task.last_reward_terms))
+    return ts, steps, rewards, terms
+
+
+def test_presets_resolve_and_bad_settings_name_the_choices():
+    for task, presets in PRESETS.items():
+        assert resolve_settings(task, None) is presets["paper_text"]
+        assert resolve_settings(task, "lineage") is presets["lineage"]
+        # a run's config stores to_dict(): it reads back as the preset itself
+        assert resolve_settings(task, presets["lineage"].to_dict()) is presets["lineage"]
+    custom = PRESETS["door"]["lineage"].replace(unsafe_success="keep")
+    assert custom.name == "custom" and custom.start == "on_handle"
+    assert resolve_settings("door", custom.to_dict()) == custom
+    with pytest.raises(ValueError, match="choose one of paper_text, lineage"):
+        resolve_settings("door", "authors")
+    with pytest.raises(ValueError, match="unknown start 'standing'; choose one of home, on_handle"):
+        DoorSettings(start="standing")
+    with pytest.raises(ValueError, match="unknown PathSettings field"):
+        PRESETS["path_following"]["lineage"].replace(horizon=5)
+    with pytest.raises(ValueError, match="must be a DoorSettings"):
+        resolve_settings("door", WipingSettings())
+    with pytest.raises(ValueError, match="unknown task settings"):
+        make("door", settings="bogus")
+    # the paper_text wiping penalty's options do not combine with lineage's own penalty
+    with pytest.raises(ValueError, match="force_penalty / force_weight"):
+        make("wiping", observation="lowdim", settings="lineage", force_weight=0.004)
+
+
+@pytest.mark.parametrize("task", ["path_following", "door", "wiping"])
+def test_lineage_builds_on_every_arm_with_the_same_interfaces(task):
+    opts = {"observation": "lowdim"} if task == "wiping" else {}
+    for robot in ARMS:
+        specs = {}
+        for settings in ("paper_text", "lineage"):
+            env = make(task, robot, "ee_medium", seed=0, settings=settings, **opts)
+            ts = env.reset()
+            ts = env.step(np.zeros(env.action_spec().shape))
+            specs[settings] = ({k: v.shape for k, v in env.observation_spec().items()},
+                               env.action_spec().shape)
+            assert np.isfinite(ts.reward)
+            assert env.task.joint_limit_margin == (0.1 if settings == "lineage" else 0.01)
+            env.close()
+        # one policy can be evaluated under both presets
+        assert specs["paper_text"] == specs["lineage"], robot
+
+
+def _hold_orientation_door(env, lead=np.deg2rad(15.0)):
+    """Move the cage along the handle's arc holding the tool's start orientation."""
+    task = env.task
+    state = task.controller.read_state()
+    theta = task.door_angle(env.physics)
+    target = door.handle_position(task.hinge_pos, min(theta + lead,
+                                                      door.THETA_GOAL + np.deg2rad(1.5)))
+    space = task.controller.space
+    return space.encode(
+        delta_pos=np.clip(target - state.ee_pos_world, -0.05, 0.05),
+        delta_ori=np.clip(orientation_error(task.ee_home_quat, state.ee_quat_world), -0.2, 0.2))
+
+
+def test_lineage_door_starts_on_handle_and_turning_with_the_door_meets_the_limit():
+    env = make("door", "panda", "ee_medium", seed=0, settings="lineage", start_noise=0.0)
+    env.reset()
+    q = env.physics.bind(env.task.arm.joints).qpos
+    # joint 7 0.61 rad from its limit, as the authors' start (2.897 - 2.2877 rad)
+    assert q[6] == pytest.approx(-2.8973 + (2.8973 - 2.28768505), abs=1e-9)
+    # the cage still holds the handle: holding the tool's orientation opens the door
+    ts, steps, _, _ = _run(env, _hold_orientation_door)
+    assert steps == 200 and env.task.meters.success > 0.95
+    assert env.task.meters.joint_limit_hits == 0 and env.task.meters.collisions == 0
+    # turning the gripper with the leaf (the paper_text reference) runs joint 7 into its limit
+    # after ~0.5 rad: the episode ends with the collision penalty instead of every other term,
+    # and (unsafe_success = zero) scores nothing
+    ts, steps, rewards, terms = _run(env, door.scripted_policy)
+    assert steps < 60 and ts.last() and env.task.meters.joint_limit_hits == 1
+    assert rewards[-1] == -20.0 and terms[-1]["unsafe"] == -20.0
+    assert env.task.meters.success == 0.0
+    # the same policy under paper_text (home start, 0.01 rad margin) opens the door
+    env.close()
+    env = make("door", "panda", "ee_medium", seed=0, start_noise=0.0)
+    _run(env, door.scripted_policy)
+    assert env.task.meters.success > 0.95 and env.task.meters.joint_limit_hits == 0
+    env.close()
+
+
+# per joint space, a constant action that drives a joint into its limit (index, sign)
+LIMIT_ACTIONS = {"joint_torque": (6, -1.0), "joint_velocity": (3, -1.0),
+                 "joint_position": (6, -1.0), "joint_impedance": (6, -1.0)}
+
+
+@pytest.mark.parametrize("space", list(LIMIT_ACTIONS))
+def test_every_joint_space_can_reach_a_joint_limit_in_the_lineage_door(space):
+    joint, sign = LIMIT_ACTIONS[space]
+    results = {}
+    for settings in ("lineage", PRESETS["door"]["lineage"].replace(unsafe_success="keep")):
+        env = make("door", "panda", space, seed=0, settings=settings)
+
+        def push(env):
+            a = np.zeros(env.action_spec().shape)
+            a[joint] = sign
+            return a
+
+        ts, steps, rewards, terms = _run(env, push)
+        assert ts.last() and steps < 200 and env.task.meters.joint_limit_hits == 1, space
+        assert rewards[-1] == -20.0  # the authors' penalty replaces the step's other terms
+        results[getattr(settings, "unsafe_success", "zero")] = env.task.meters.success
+        env.close()
+    assert results["zero"] == 0.0  # unsafe_success = zero: the stop scores nothing
+
+
+def _pull_closed(env):
+    """Pull the handle towards the robot, against the door's closed stop (hinge at 0)."""
+    state = env.task.controller.read_state()
+    return env.task.controller.space.encode(
+        delta_pos=np.array([-0.05, 0.0, 0.0]),
+        delta_ori=np.clip(orientation_error(env.task.ee_home_quat, state.ee_quat_world),
+                          -0.2, 0.2))
+
+
+@pytest.mark.parametrize("policy", [_hold_orientation_door, _pull_closed])
+def test_lineage_door_reward_terms_follow_the_authors_formulas(policy):
+    env = make("door", "panda", "ee_high", seed=1, settings="lineage")
+    task = env.task
+    ts = env.reset()
+    seen_force = False
+    steps = 0
+    while not ts.last():
+        ts = env.step(policy(env))
+        steps += 1
+        terms = task.last_reward_terms
+        theta, theta_dot = task.door_angle(env.physics), float(task._hinge.qvel[0])
+        err = abs(theta - door.THETA_GOAL)
+        if terms["unsafe"]:  # an arm contact or a joint limit: -20 instead of every term
+            assert terms["unsafe"] == -20.0 and ts.reward == -20.0 and ts.last()
+            break
+        force, torque = task.wrist_wrench()  # the same state the reward read
+        expect = (0.01 * force if force > 40.0 else 0.0) + (0.1 * torque if torque > 4.0 else 0.0)
+        assert terms["force"] == pytest.approx(-expect, rel=1e-12, abs=1e-12)
+        seen_force |= expect > 0
+        if err < 0.05 and abs(theta_dot) < 0.1:
+            assert terms["goal"] == 500.0 and terms["shaped"] == 0.0
+        else:
+            assert terms["goal"] == 0.0
+            assert terms["shaped"] == pytest.approx(30.0 * (door.THETA_GOAL - err))
+            assert terms["velocity"] == pytest.approx(-10.0 * theta_dot)
+        assert ts.reward == pytest.approx(sum(terms.values()))
+    if policy is _hold_orientation_door:
+        assert steps == 200
+        assert task.meters.success > 0.9
+    else:  # pulling against the stop: the wrist reads more than the 40 N threshold
+        assert seen_force and task.meters.success < 0.05
+    env.close()
+
+
+def test_lineage_path_following_pays_the_authors_terms():
+    env = make("path_following", "panda", "ee_medium", seed=0, settings="lineage")
+    ts, steps, rewards, terms = _run(env, path_following.scripted_policy)
+    assert steps == 1024  # the authors' horizon
+    hits = [k for k, t in enumerate(terms) if t["hit"]]
+    assert len(hits) == 4 and env.task.meters.success == 1.0
+    for k in hits:  # a hit earns 100 instead of the dense term
+        assert terms[k]["hit"] == 100.0 and terms[k]["dense"] == 0.0
+    done = hits[-1]
+    assert terms[done]["complete"] == 25.0 * (1024 - (done + 1))
+    via = env.task.via_points
+    # before completion: 30 (1 - tanh(5 d)) towards the next via-point; after: towards the last
+    assert terms[done - 1]["dense"] > 0 and terms[done + 5]["dense"] > 25.0
+    d_end = np.linalg.norm(env.task._ee(env.physics) - via[-1])
+    assert terms[-1]["dense"] == pytest.approx(30.0 * (1.0 - np.tanh(5.0 * d_end)))
+    env.close()
+    # paper_text on the same policy: 200 steps, 10 per hit, nothing after completion
+    env = make("path_following", "panda", "ee_medium", seed=0)
+    ts, steps, rewards, terms = _run(env, path_following.scripted_policy)
+    assert steps == 200 and sorted({t["hit"] for t in terms}) == [0.0, 10.0]
+    done = max(k for k, t in enumerate(terms) if t["hit"])
+    assert all(t["dense"] == 0.0 for t in terms[done + 1:])
+    env.close()
+
+
+def test_lineage_wiping_wipes_by_proximity_and_pays_for_pressing():
+    light = lambda env: wiping.scripted_policy(env, press_depth=0.002, stiffness_z=30.0)  # noqa
+    results = {}
+    for settings in ("paper_text", "lineage"):
+        env = make("wiping", "panda", "vices", seed=0, observation="lowdim", settings=settings)
+        ts, steps, rewards, terms = _run(env, light)
+        results[settings] = (env.task.meters.success, env.task.meters.force_mean_contact, terms)
+        env.close()
+    # a light touch (below the 10 N force window) wipes nothing under paper_text ...
+    assert results["paper_text"][0] == 0.0 and results["paper_text"][1] < 10.0
+    # ... and the whole stain under the proximity rule (no force threshold), 20 per element
+    # and the 50 completion bonus
+    wiped, _, terms = results["lineage"]
+    assert wiped == 1.0
+    assert sum(t["wipe"] for t in terms) == 20.0 * wiping.N_ELEMENTS
+    assert terms[-1]["complete"] == 50.0
+    # the pressing reward and the over-30 N penalty, on a harder press, against the pad's
+    # net force at each step's end
+    env = make("wiping", "panda", "vices", seed=1, observation="lowdim", settings="lineage")
+    task = env.task
+    ts = env.reset()
+    kinds = set()
+    while not ts.last():
+        ts = env.step(wiping.scripted_policy(env, press_depth=0.03, stiffness_z=300.0))
+        t, f = task.last_reward_terms, task.pad_force_now()
+        if t["unsafe"]:
+            break
+        if f > 30.0:
+            assert t["force"] == pytest.approx(-0.01 * f) and t["pressing"] == 0.0
+            kinds.add("over")
+        elif f > 5.0:
+            assert t["pressing"] == pytest.approx(0.5 + 0.01 * f) and t["force"] == 0.0
+            kinds.add("pressing")
+        else:
+            assert t["pressing"] == 0.0 and t["force"] == 0.0
+    assert kinds == {"over", "pressing"}
+    env.close()
+
+
+def test_lineage_wiping_collision_replaces_the_reward_and_zeroes_success():
+    # drive the arm down through the table: an arm link touches it, the episode ends with
+    # -50 in place of every other term, and (unsafe_success = zero) scores nothing
+    def dive(env):
+        space = env.task.controller.space
+        values = {"delta_pos": np.array([0.0, 0.0, -0.05]),
+                  "delta_ori": np.array([0.0, 0.2, 0.0])}
+        if space.name == "vices":
+            values.update(stiffness=300.0, damping_ratio=1.0)
+        return space.encode(**values)
+
+    env = make("wiping", "panda", "vices", seed=0, observation="lowdim", settings="lineage")
+    ts, steps, rewards, terms = _run(env, dive)
+    assert ts.last() and steps < 300
+    assert env.task.unsafe_stop_now()
+    assert rewards[-1] == -50.0 and terms[-1]["unsafe"] == -50.0
+    assert env.task.meters.success == 0.0
+    env.close()
+
+
+def test_settings_are_recorded_in_the_run_config(tmp_path):
+    import json
+
+    from vicesbook.experiments.train import train
+    train("door", "panda", "vices", seed=0, steps=200, out=tmp_path, workers=0,
+          task_options={"settings": "lineage"}, show_progress=False,
+          ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1, "minibatches": 2})
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["env_spec"]["options"]["settings"] == "lineage"
+    assert cfg["task_settings"] == PRESETS["door"]["lineage"].to_dict()
+    assert PathSettings().name == "custom"
