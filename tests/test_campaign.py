@@ -483,8 +483,14 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     plan = load_plan(PLAN_PATH, root=tmp_path)
     assert main(["campaign", "findings", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert out == findings_report(plan, *findings(plan), ablation(plan))
-    assert out.count("| insufficient data | insufficient data |") == 10  # and so far too
+    claims, values = findings(plan)
+    assert out == findings_report(plan, claims, values, ablation(plan),
+                                  campaign.later_sections(plan, campaign._Data(plan), claims)[0])
+    tranche1, tranche2 = out.split("## Tranche 2: the revised rules")
+    assert tranche1.count("| insufficient data | insufficient data |") == 10  # and so far too
+    # tranche 2: every claim on every column, with no data yet
+    assert tranche2.count("| insufficient data |") >= 10
+    out = tranche1
     assert out.count("## Claim ") == 10
     # every claim names the spaces its rule reads, each with no seeds yet
     claim_7 = out.split("## Claim 7")[1].split("## Claim 8")[0]

@@ -999,8 +999,12 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     out["findings_values"] = _write_table(values, plan.root / "findings_values.csv", plan, rows)
     ablated = ablation(plan, data)
     out["ablation"] = _write_table(ablated, plan.root / "ablation.csv", plan, rows)
+    sections, later = later_sections(plan, data, claims)
+    for name, table in later.items():
+        out[name] = _write_table(table, plan.root / f"{name}.csv", plan, rows)
     out["findings_report"] = plan.root / "findings.md"
-    _atomic_write(out["findings_report"], findings_report(plan, claims, values, ablated))
+    _atomic_write(out["findings_report"], findings_report(plan, claims, values, ablated,
+                                                          sections))
     out["provenance"] = plan.root / TABLES_PROVENANCE
     _atomic_write(out["provenance"], json.dumps({**_provenance(plan), "rows": rows},
                                                 indent=2) + "\n")
@@ -1467,28 +1471,42 @@ def _claim_spaces(plan: Plan, claim_id) -> set[str]:
 
 
 def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame,
-                    ablation_table: pd.DataFrame | None = None) -> str:
+                    ablation_table: pd.DataFrame | None = None,
+                    sections: list[str] | None = None) -> str:
     """The findings as Markdown (``findings.md``, ``campaign findings``): a summary table of
     the verdicts, then per claim the paper's statement, the rule, every statistic the rule
     reads per action space as ``mean [95 % CI] n`` (bootstrap over seeds) and, where the
     verdict is not ``reproduced``, the reasons the rule gives; while a claim lacks seeds, its
     verdict *so far* (``provisional``) with its reasons. Findings tables from code older than
     the provisional verdict show "-" for it. With ``ablation_table`` (:func:`ablation`), a last
-    section gives the ablation's numbers."""
+    section gives the ablation's numbers; ``sections``: more lines at the end (tranche 2's
+    revised findings and the re-analyses, see :func:`later_sections`)."""
     prov = _provenance(plan)
     confidence = plan.data.get("findings", {}).get("confidence", 0.95)
     lines = [f"# Findings of the {plan.data.get('name', 'campaign')} campaign", "",
              f"Plan digest {prov['plan_digest']}, tables made by code version "
-             f"{prov['tables_code_version']}. Each value: the mean over seeds of one number "
-             f"per run, its percentile-bootstrap {confidence:.0%} CI over seeds in brackets, "
-             "n seeds. Verdicts follow the rules written in `plan.toml` before the data came "
-             "in.", "",
-             "The column *so far* is the verdict the same rule gives on the seeds finished so "
-             "far (one per space is enough), while a claim lacks seeds: where it leans, not a "
-             "result.", "",
-             "| claim | task | verdict | so far | paper |", "|---|---|---|---|---|"]
-    lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | "
-              f"{_provisional(c) or '-'} | {c['paper']} |" for _, c in claims.iterrows()]
+             f"{prov['tables_code_version']}.", "",
+             "## Tranche 1: the registered verdicts (seeds 0-2)", "",
+             "Each value: the mean over seeds of one number per run, its percentile-bootstrap "
+             f"{confidence:.0%} CI over seeds in brackets, n seeds, then the value of each "
+             "seed. With 3 seeds that bootstrap interval is exactly [min, max] of the seeds: "
+             "read it as a range, not as a 95 % interval (tranche 2's revised rules below use "
+             "the Student-t interval instead). n counts seeds, never episodes. Verdicts "
+             "follow the rules written in `plan.toml` before the data came in; they stand as "
+             "registered.", "",
+             ]
+    lacking = bool(len(claims)) and (claims["verdict"] == "insufficient data").any()
+    if lacking:  # the provisional column says something only while a claim lacks seeds
+        lines += ["The column *so far* is the verdict the same rule gives on the seeds "
+                  "finished so far (one per space is enough), while a claim lacks seeds: "
+                  "where it leans, not a result.", "",
+                  "| claim | task | verdict | so far | paper |", "|---|---|---|---|---|"]
+        lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | "
+                  f"{_provisional(c) or '-'} | {c['paper']} |" for _, c in claims.iterrows()]
+    else:
+        lines += ["| claim | task | registered verdict | paper |", "|---|---|---|---|"]
+        lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | {c['paper']} |"
+                  for _, c in claims.iterrows()]
     for _, c in claims.iterrows():
         lines += ["", f"## Claim {c['claim']}: {c['verdict']}", "", f"Paper: {c['paper']}", "",
                   f"Rule: {c['rule'].rstrip('.')}.", ""]
@@ -1517,7 +1535,8 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame,
                     cells.append("")
                 else:
                     cells.append(_report_cell(r["mean"], r["ci_low"], r["ci_high"], r["n"],
-                                              steps) + _skipped_note(r))
+                                              steps) + _per_seed_note(r, steps)
+                                 + _skipped_note(r))
             lines.append(f"| {_report_label(group.iloc[0])} | " + " | ".join(cells) + " |")
         if c["verdict"] != "reproduced":
             lines += _report_reasons("Why", c["reasons"])
@@ -1525,7 +1544,36 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame,
             lines += _report_reasons("Why, so far", c.get("provisional_reasons"))
     if ablation_table is not None and not ablation_table.empty:
         lines += _ablation_report(ablation_table)
+    lines += sections or []
     return "\n".join(lines) + "\n"
+
+
+def _per_seed_note(row, steps: bool = False) -> str:
+    """`` (s0 0.9, s1 1)``: a summary's per-seed values (from ``per_seed``, JSON); "" for one
+    seed or none, or a table written before per-seed values existed."""
+    text = row.get("per_seed") if hasattr(row, "get") else None
+    if not isinstance(text, str) or not row["n"] or row["n"] < 2:
+        return ""
+    per = json.loads(text)
+    return " (" + ", ".join(f"s{k} {_report_number(v, steps)}" for k, v in per.items()) + ")"
+
+
+def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[list[str], dict]:
+    """Tranche 2's revised findings and the re-analyses of tranche 1, as report lines and
+    their tables (``tranche2_findings``, ``tranche2_values``, ``reanalysis``,
+    ``reanalysis_verdicts``)."""
+    from vicesbook.experiments import reanalysis, revised
+    tables, lines = {}, []
+    if "tranche2" in plan.data:
+        claims2, values2 = revised.revised_findings(plan, data)
+        tables["tranche2_findings"], tables["tranche2_values"] = claims2, values2
+        lines += revised.report_lines(plan, claims2, values2, registered)
+    if plan.data.get("claims") and "tranche2" in plan.data:
+        table = reanalysis.reanalysis_table(plan)
+        judged = reanalysis.verdicts(plan, table, data) if not table.empty else pd.DataFrame()
+        tables["reanalysis"], tables["reanalysis_verdicts"] = table, judged
+        lines += reanalysis.report_lines(table, judged)
+    return lines, tables
 
 
 def _report_cell(mean: float, low: float, high: float, n, steps: bool = False) -> str:
@@ -1601,7 +1649,10 @@ def require_committed_code(allow_dirty: bool = False) -> str:
 def add_arguments(sub) -> None:
     c = sub.add_parser("campaign",
                        help="the reproduction campaign: plan | status | run | tables | findings")
-    c.add_argument("action", choices=["plan", "status", "run", "tables", "findings", "item"])
+    c.add_argument("action", choices=["plan", "status", "run", "tables", "findings", "item",
+                                      "reanalyse"],
+                   help="reanalyse: the evaluation-only re-analyses of tranche 1 (see "
+                        "vicesbook.experiments.reanalysis), then the tables")
     c.add_argument("item", nargs="?", help="(item) the work item id")
     c.add_argument("--plan", default=None, help="plan file (default data/campaign/plan.toml)")
     c.add_argument("--root", default=None, help="results folder (default: the plan's folder)")
@@ -1633,7 +1684,15 @@ def main(args) -> int:
         return 0
     if args.action == "findings":
         data = _Data(plan)
-        print(findings_report(plan, *findings(plan, data), ablation(plan, data)), end="")
+        claims, values = findings(plan, data)
+        print(findings_report(plan, claims, values, ablation(plan, data),
+                              later_sections(plan, data, claims)[0]), end="")
+        return 0
+    if args.action == "reanalyse":
+        from vicesbook.experiments.reanalysis import run_sawyer_variants
+        print(f"re-analysis: {run_sawyer_variants(plan)} Sawyer wiping evaluations run")
+        for name, path in regenerate_tables(plan).items():
+            print(f"{name}: {path}")
         return 0
     if args.action == "item":
         if not args.item:

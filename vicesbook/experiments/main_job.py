@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="small budgets (as in CI)")
     args = parser.parse_args(argv)
     written = run_notebooks(Path(args.out), quick=args.quick)
-    print("executed notebooks written as HTML to:", Path(args.out).resolve())
+    print("executed notebooks written as HTML to:", Path(args.out).resolve(),
+          "- open 00_start_here.html first (07_findings.html has the results)")
     for path in written:
         print("  ", path.name)
     print("open them in a browser, or run `.venv/bin/jupyter lab notebooks/` to step through.")

@@ -1,0 +1,185 @@
+"""Notebook 07's views of the findings: every claim's verdicts side by side (tranche 1 as
+registered, tranche 2's revised rules per column), its per-seed values as a plot, and the
+closing summary a reader takes away.
+
+For notebooks: :func:`load_findings`, :func:`summary_table`, :func:`plot_claim`,
+:func:`takeaway`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vicesbook.experiments.campaign import CAMPAIGN_DIR, load_plan
+
+LATER_TABLES = ("tranche2_findings", "tranche2_values", "reanalysis", "reanalysis_verdicts")
+SPACE_LABELS = {"joint_torque": "joint torque", "joint_velocity": "joint velocity",
+                "joint_position": "joint position", "joint_impedance": "joint impedance",
+                "ee_low": "ee low", "ee_medium": "ee medium", "ee_high": "ee high",
+                "vices": "VICES"}
+STAT_LABELS = {"eval_success": "success", "eval_return": "return",
+               "eval_force_mean_contact": "mean contact force (N)",
+               "energy_change": "relative energy change", "energy_change_abs":
+               "energy change (N m s)", "success_change": "success change",
+               "stiffness_rise": "stiffness rise (1/s^2)",
+               "stiffness_rise_hits": "stiffness rise, hit-bounded (1/s^2)",
+               "steps_to_level": "env steps to the level", "transfer_drop": "Panda - Sawyer success"}
+
+
+@dataclass
+class Findings:
+    plan: object
+    registered: pd.DataFrame         # findings.csv (tranche 1)
+    registered_values: pd.DataFrame  # findings_values.csv
+    revised: pd.DataFrame            # tranche2_findings.csv
+    revised_values: pd.DataFrame     # tranche2_values.csv
+    reanalysis: pd.DataFrame
+    reanalysis_verdicts: pd.DataFrame
+
+
+def load_findings(root: str | Path | None = None) -> Findings:
+    """The findings tables of the campaign folder (``data/campaign``, or
+    ``VICESBOOK_CAMPAIGN``): read as ``campaign tables`` wrote them, or computed from the runs
+    where a table is missing."""
+    root = Path(root or os.environ.get("VICESBOOK_CAMPAIGN") or CAMPAIGN_DIR)
+    plan = load_plan(root / "plan.toml", root)
+    read = {}
+    for name in ("findings", "findings_values", *LATER_TABLES):
+        path = root / f"{name}.csv"
+        read[name] = pd.read_csv(path) if path.exists() and path.stat().st_size else None
+    if any(v is None for v in read.values()):
+        from vicesbook.experiments import campaign
+        data = campaign._Data(plan)
+        claims, values = campaign.findings(plan, data)
+        _, later = campaign.later_sections(plan, data, claims)
+        read = {"findings": claims, "findings_values": values, **later}
+    return Findings(plan, read["findings"], read["findings_values"], read["tranche2_findings"],
+                    read["tranche2_values"], read["reanalysis"], read["reanalysis_verdicts"])
+
+
+def columns(f: Findings) -> list[str]:
+    return [c["name"] for c in f.plan.data.get("tranche2", {}).get("columns", [])]
+
+
+def summary_table(f: Findings) -> pd.DataFrame:
+    """One row per claim: the paper's sentence, tranche 1's registered verdict, and the
+    revised verdict on every tranche-2 column."""
+    rows = []
+    for _, c in f.registered.iterrows():
+        row = {"claim": int(c["claim"]), "task": c["task"], "paper": c["paper"],
+               "tranche 1 (registered)": c["verdict"]}
+        if f.revised is not None and not f.revised.empty:
+            for _, r in f.revised[f.revised["claim"] == c["claim"]].iterrows():
+                row[r["column"]] = r["verdict"]
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("claim")
+
+
+def _per_seed_points(values: pd.DataFrame, claim: int, statistic: str, robot: str,
+                     column: str | None = None) -> pd.DataFrame:
+    sel = values[(values["claim"] == claim) & (values["statistic"] == statistic)
+                 & (values["robot"] == robot)]
+    if column is not None:
+        sel = sel[sel["column"] == column]
+    rows = []
+    for _, r in sel.iterrows():
+        text = r["per_seed"]
+        if not isinstance(text, str):
+            continue
+        for seed, value in json.loads(text).items():
+            rows.append({"action_space": r["action_space"], "seed": int(seed),
+                         "value": float(value)})
+    return pd.DataFrame(rows, columns=["action_space", "seed", "value"])
+
+
+def claim_statistic(f: Findings, claim: int) -> tuple[str, str]:
+    """The (statistic, robot) a claim's plot shows: its main statistic."""
+    c = next(x for x in f.plan.data["claims"] if x["id"] == claim)
+    return c["statistic"], c.get("robot", "panda")
+
+
+def plot_claim(f: Findings, claim: int, ax=None):
+    """The per-seed values of a claim's main statistic, per action space: tranche 1's seeds
+    (as registered, circles) and, for each tranche-2 column with values, its seeds (other
+    markers; lineage in its own colour), the threshold of the rule's first condition dashed.
+    Every point is one seed's run; n per space in the tick labels."""
+    import matplotlib.pyplot as plt
+
+    statistic, robot = claim_statistic(f, claim)
+    spaces = list(f.plan.data["phase1"]["action_spaces"])
+    ax = ax or plt.subplots(figsize=(9, 3.2))[1]
+    sets = [("tranche 1, seeds 0-2", _per_seed_points(f.registered_values, claim, statistic,
+                                                      robot), "o", "#4c72b0")]
+    revised_stat = next((x for x in f.plan.data.get("tranche2", {}).get("claims", [])
+                         if x["id"] == claim), {}).get("statistic", statistic)
+    markers = {"paper_text, new seeds 3-4": ("s", "#dd8452"),
+               "lineage, seeds 0-4": ("D", "#55a868")}
+    if f.revised_values is not None and not f.revised_values.empty:
+        for name, (marker, colour) in markers.items():
+            pts = _per_seed_points(f.revised_values, claim, revised_stat, robot, name)
+            if not pts.empty:
+                sets.append((name, pts, marker, colour))
+    with_data = [sp for sp in spaces if any((pts["action_space"] == sp).any()
+                                            for _, pts, _, _ in sets)]
+    spaces = with_data or spaces  # a claim on one space (claim 10) shows that space
+    counts = {sp: [] for sp in spaces}
+    for k, (label, pts, marker, colour) in enumerate(sets):
+        offset = (k - (len(sets) - 1) / 2) * 0.22
+        for i, sp in enumerate(spaces):
+            v = pts.loc[pts["action_space"] == sp, "value"].to_numpy()
+            v = v[np.isfinite(v)]
+            counts[sp].append(str(v.size))
+            ax.scatter(np.full(v.size, i + offset), v, marker=marker, color=colour, s=28,
+                       alpha=0.85, label=label if i == 0 else None, zorder=3)
+            if v.size:
+                ax.hlines(v.mean(), i + offset - 0.09, i + offset + 0.09, color=colour, lw=2)
+    cond = next(x for x in f.plan.data["claims"] if x["id"] == claim)["conditions"][0]
+    if "value" in cond and cond.get("statistic") == statistic:
+        level = float(cond["value"])
+        level = 0.0 if abs(level) < 1e-6 else level  # "> 0" is written as 1e-9
+        ax.axhline(level, color="0.4", ls="--", lw=1, label=f"tranche-1 rule's threshold ({level:g})")
+    ax.set_xticks(range(len(spaces)))
+    ax.set_xticklabels([f"{SPACE_LABELS[sp]}\nn={'/'.join(counts[sp])}" for sp in spaces],
+                       fontsize=9)
+    ax.set_ylabel(STAT_LABELS.get(statistic, statistic) + ("" if robot == "panda"
+                                                            else f", {robot}"))
+    ax.set_title(f"Claim {claim}: one point per seed (bar: mean)", fontsize=11)
+    ax.legend(fontsize=8, loc="best", framealpha=0.8)
+    return ax
+
+
+def takeaway(f: Findings) -> pd.DataFrame:
+    """The closing summary: per claim, one reading of its verdicts.
+
+    * reproduced: the revised rule reproduces it under both presets;
+    * reproduced only under the authors' settings: under lineage and not paper_text (the
+      sensitivity runs name the field that matters);
+    * not reproduced under either;
+    * open: a column lacks seeds or its seeds cannot tell (inconclusive)."""
+    table = summary_table(f)
+    paper_col, lineage_col = "paper_text, all seeds 0-4", "lineage, seeds 0-4"
+    readings = []
+    for cid, row in table.iterrows():
+        p, lin = row.get(paper_col, "-"), row.get(lineage_col, "-")
+        if p == "reproduced" and lin == "reproduced":
+            reading = "reproduced under both presets"
+        elif lin == "reproduced" and p == "not reproduced":
+            reading = "reproduced only under the authors' settings (sensitivity runs to name the field)"
+        elif p == "not reproduced" and lin == "not reproduced":
+            reading = "not reproduced under either preset"
+        elif p == "reproduced" and lin == "not reproduced":
+            reading = "reproduced only under paper_text"
+        else:
+            reading = f"open: paper_text {p}, lineage {lin}"
+        readings.append({"claim": cid, "tranche 1 (registered)": row["tranche 1 (registered)"],
+                         "reading": reading})
+    return pd.DataFrame(readings).set_index("claim")
+
+
+__all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "Findings"]
