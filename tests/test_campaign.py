@@ -339,7 +339,8 @@ spaces = ["vices"]
     assert claims.loc[2, "verdict"] == "reproduced"
     assert "vices: 1 [1, 1] n=1" in claims.loc[1, "values"]
     report = (plan.root / "findings.md").read_text()
-    assert "| 1 | toy_early_end | reproduced | reproduced | toy: vices succeeds |" in report
+    # every claim has its seeds: the table has no "so far" column
+    assert "| 1 | toy_early_end | reproduced | toy: vices succeeds |" in report
     assert "So far" not in report  # every claim has its seeds: nothing provisional
     assert "## Claim 1: reproduced\n\nPaper: toy: vices succeeds\n" in report
     assert "| eval_success, phase1, panda | 1 n=1 |" in report  # one seed: no interval

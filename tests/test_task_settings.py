@@ -266,3 +266,22 @@ def test_settings_are_recorded_in_the_run_config(tmp_path):
     assert cfg["env_spec"]["options"]["settings"] == "lineage"
     assert cfg["task_settings"] == PRESETS["door"]["lineage"].to_dict()
     assert PathSettings().name == "custom"
+
+
+def test_an_arm_contact_ends_the_lineage_door_but_not_the_paper_text_one():
+    """Random joint-impedance actions (fixed seeds) bring an arm link against the door: under
+    lineage the episode ends there with -20 and scores 0; under paper_text it costs 1 a step
+    and goes on."""
+    ends = {}
+    for settings in ("lineage", "paper_text"):
+        env = make("door", "panda", "joint_impedance", seed=0, settings=settings)
+        rng = np.random.default_rng(0)
+        ts, steps, rewards, terms = _run(
+            env, lambda env: np.clip(rng.normal(0.0, 0.6, env.action_spec().shape), -1, 1))
+        ends[settings] = (steps, env.task.meters.collisions, rewards[-1], terms[-1],
+                          env.task.meters.success)
+        env.close()
+    steps, collisions, last, terms, success = ends["lineage"]
+    assert steps < 200 and collisions == 1 and last == -20.0 and terms["unsafe"] == -20.0
+    assert success == 0.0
+    assert ends["paper_text"][0] == 200  # the same start's episode runs to the time limit

@@ -79,7 +79,8 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
     from vicesbook.experiments.evaluate import evaluate
     from vicesbook.tasks.settings import PRESETS
     tr = plan.data.get("transfer", {})
-    todo = [(it, v) for it in training_items(plan) for v in variants
+    # variant by variant: the first variant's comparison across the 8 spaces is whole first
+    todo = [(it, v) for v in variants for it in training_items(plan)
             if it.phase == "phase1" and it.task == "wiping" and it.seed in plan.seeds
             and (it.run_dir(plan) / "done.json").exists()
             and not sawyer_variant_path(it.run_dir(plan), v).exists()]
