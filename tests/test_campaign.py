@@ -716,7 +716,8 @@ def test_the_ray_backend_runs_the_plan_on_a_local_instance(tmp_path, monkeypatch
     monkeypatch.setattr(campaign, "PROGRESS_SECONDS", 0.5)
     plan = _plan(tmp_path, TOY_BODY.format(steps=2000), seeds="[0]")
     try:
-        status = run_campaign(hours=0.05, backend="ray", plan=plan, verbose=False)
+        # a budget a loaded machine cannot run out of (Ray and two item processes start first)
+        status = run_campaign(hours=0.25, backend="ray", plan=plan, verbose=False)
     finally:
         ray.shutdown()
     assert set(status["state"]) == {"done"} and len(status) == 2
