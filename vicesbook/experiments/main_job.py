@@ -45,6 +45,8 @@ def run_notebooks(out: Path, quick: bool = False, timeout: int = 3600) -> list[P
     notebooks = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
     if not notebooks:
         raise FileNotFoundError(f"no notebooks found in {ROOT / 'notebooks'}")
+    print(f"main job: {len(notebooks)} notebooks -> HTML in {out.resolve()}; open "
+          f"{notebooks[0].stem}.html first{' (quick mode)' if quick else ''}", flush=True)
     out.mkdir(parents=True, exist_ok=True)
     mathjax_url = local_mathjax(out)
     written = []
