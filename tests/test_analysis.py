@@ -95,6 +95,12 @@ def test_energy_phase_table_relative_change():
     assert (row["n_seeds_before"], row["n_seeds_both"]) == (3, 2)
     np.testing.assert_allclose(row["energy_after"], 120.0)
     np.testing.assert_allclose(row["success_after"], 0.75)
+    # both sides over the same seeds (0 and 1), so the bars agree with the change
+    np.testing.assert_allclose(row["energy_before"], 150.0)
+    np.testing.assert_allclose(row["energy_change_abs"], -30.0)  # -20 and -40 N m s
+    half = 12.7062 * np.std([-20.0, -40.0], ddof=1) / np.sqrt(2)
+    np.testing.assert_allclose([row["abs_t_low"], row["abs_t_high"]], [-30 - half, -30 + half],
+                               rtol=1e-5)
 
 
 def test_stiffness_rise_on_the_next_via_points_axis():

@@ -265,8 +265,11 @@ def energy_phase_table(evaluations: pd.DataFrame, task: str = "path_following",
                        before: str = "phase1", after: str = "phase2",
                        robot: str = "panda") -> pd.DataFrame:
     """Per action space: evaluation energy and success before and after the energy penalty,
-    over the seeds evaluated in both phases: means, the relative energy change with its
-    bootstrap CI over seeds (the campaign's ``energy_change``) and n."""
+    every column over the same seeds, those evaluated in both phases (a phase-1 seed whose
+    phase 2 was skipped is left out of both sides): means, the relative energy change with its
+    bootstrap CI over seeds (tranche 1's ``energy_change``), the absolute change (N m s,
+    tranche 2's ``energy_change_abs``) with its Student-t interval, and n."""
+    from vicesbook.experiments.stats import t_interval
     ev = select(evaluations, task=task, robot=robot)
     runs = per_seed(ev, "energy").merge(per_seed(ev, "success"),
                                         on=["phase", "task", "action_space", "robot",
@@ -278,12 +281,15 @@ def energy_phase_table(evaluations: pd.DataFrame, task: str = "path_following",
         both = b.index.intersection(a.index)
         change = ((a.loc[both, "energy"] - b.loc[both, "energy"]) / b.loc[both, "energy"])
         c = seed_ci(change)
-        rows.append({"action_space": space, "energy_before": b["energy"].mean(),
-                     "energy_after": a.loc[both, "energy"].mean() if len(both) else math.nan,
-                     "success_before": b["success"].mean(),
-                     "success_after": a.loc[both, "success"].mean() if len(both) else math.nan,
+        absolute = a.loc[both, "energy"] - b.loc[both, "energy"]
+        t_mean, t_low, t_high, _ = t_interval(list(absolute))
+        same = (lambda frame, col: frame.loc[both, col].mean() if len(both) else math.nan)
+        rows.append({"action_space": space, "energy_before": same(b, "energy"),
+                     "energy_after": same(a, "energy"),
+                     "success_before": same(b, "success"), "success_after": same(a, "success"),
                      "energy_change": c["mean"], "change_ci_low": c["ci_low"],
-                     "change_ci_high": c["ci_high"], "n_seeds_before": len(b),
+                     "change_ci_high": c["ci_high"], "energy_change_abs": t_mean,
+                     "abs_t_low": t_low, "abs_t_high": t_high, "n_seeds_before": len(b),
                      "n_seeds_both": len(both)})
     return pd.DataFrame(rows)
 
