@@ -48,7 +48,7 @@ import numpy as np
 from dm_control.composer.observation import observable
 
 from vicesbook.tasks.base import CONTROL_TIMESTEP, START_NOISE, ControlledTask, joint_observables
-from vicesbook.tasks.settings import PRESETS, resolve_settings
+from vicesbook.tasks.settings import resolve_settings
 
 # Via-point offsets from the nominal end-effector start, m: a 30 cm x 20 cm loop in the y-z plane
 # (constant x), the first one off the start so that the arm must move to score.
@@ -67,7 +67,6 @@ DIVERGENCE_PENALTY = HIT_BONUS  # no termination penalty here: a via-point's wor
 # enough that saving energy pays, small enough that a via-point (10) is worth more than the
 # energy of the whole episode's first 40 % . (The previous 0.01 gave -3.7 against 108: 3 %.)
 PHASE2_ENERGY_PENALTY = 0.075
-PAPER_TEXT = PRESETS["path_following"]["paper_text"]
 
 
 def first_segment_within(points: np.ndarray, center: np.ndarray, radius: float) -> int | None:
@@ -142,37 +141,12 @@ class PathFollowing(ControlledTask):
 
     def _update(self, physics) -> None:
         """Check the next via-point and compute this step's reward terms."""
-        terms = {"dense": 0.0, "hit": 0.0, "complete": 0.0, "energy": 0.0}
-        n = len(self.via_points)
-        if self.settings != PAPER_TEXT:  # any other settings (the paper_text path below as run)
-            self._update_settings(physics, terms)
-            return
-        if self.n_hit < n:
-            # the path swept during the step: the tool at each substep, then at the step's end
-            path = np.vstack((self.substep_ee_pos, self._ee(physics)))
-            start = 0
-            while self.n_hit < n:
-                i = first_segment_within(path[start:], self.via_points[self.n_hit], HIT_RADIUS)
-                if i is None:
-                    break
-                start += i
-                terms["hit"] += HIT_BONUS
-                physics.bind(self._markers[self.n_hit]).rgba = [0.2, 0.8, 0.3, 0.5]
-                self.n_hit += 1
-                if self.n_hit == n:
-                    steps_total = int(round(self.time_limit / CONTROL_TIMESTEP))
-                    remaining = steps_total - self.meters.steps
-                    terms["complete"] = COMPLETION_BONUS_PER_STEP * remaining
-            if self.n_hit < n:
-                terms["dense"] = DENSE_WEIGHT / (1.0 + self.distance_to_next(physics) / DENSE_SCALE)
-        step_energy = self.meters.energy - self._energy_before
-        self._energy_before = self.meters.energy
-        terms["energy"] = -self.energy_penalty * step_energy
-        self._terms = terms
+        self._update_settings(physics, {"dense": 0.0, "hit": 0.0, "complete": 0.0,
+                                        "energy": 0.0})
 
     def _update_settings(self, physics, terms: dict) -> None:
-        """``_update``'s reward terms under any settings other than paper_text (the lineage:
-        the authors' FreeSpaceTrajEnv reward, see PathSettings)."""
+        """``_update``'s reward terms under the task settings (paper_text: the terms of the
+        module docstring; lineage: the authors' FreeSpaceTrajEnv reward, see PathSettings)."""
         st = self.settings
         n = len(self.via_points)
         steps_total = int(round(self.time_limit / CONTROL_TIMESTEP))
