@@ -15,7 +15,8 @@ from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, ablation,
                                             execute_item, findings, findings_report, gate,
                                             load_plan, regenerate_tables, run_campaign,
                                             status_summary, status_table, work_items)
-from vicesbook.experiments.train import load_checkpoint, train
+from vicesbook.experiments.rundir import load_checkpoint
+from vicesbook.experiments.train import train
 
 WALL_CLOCK = ["charts/fps", "charts/rollout_fps"]
 PPO = 'num_envs = 1\nrollout_steps = 100\nepochs = 1\nminibatches = 2\nnorm_reward = false\n'
@@ -592,7 +593,7 @@ def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly
     import subprocess
     import sys
 
-    from vicesbook.experiments.train import run_is_locked
+    from vicesbook.experiments.rundir import run_is_locked
 
     steps = 30_000
     plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")

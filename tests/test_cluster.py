@@ -19,7 +19,8 @@ import pandas as pd
 import pytest
 
 from vicesbook.experiments.cluster import pack, scan, unpack
-from vicesbook.experiments.train import load_checkpoint, train
+from vicesbook.experiments.rundir import load_checkpoint
+from vicesbook.experiments.train import train
 
 from test_campaign import TOY_BODY, WALL_CLOCK, _plan
 

@@ -9,7 +9,8 @@ import torch
 
 from vicesbook.experiments import train as train_module
 from vicesbook.experiments.evaluate import Policy, evaluate
-from vicesbook.experiments.train import load_checkpoint, train
+from vicesbook.experiments.rundir import load_checkpoint
+from vicesbook.experiments.train import train
 from vicesbook.rl.ppo import PPOConfig, compute_gae, ppo_loss
 
 TOY = {"num_envs": 2, "rollout_steps": 100, "epochs": 4, "minibatches": 4, "lr": 1e-3,
@@ -116,7 +117,7 @@ def test_the_learner_stepping_a_group_itself_does_not_change_the_result(tmp_path
 
 
 def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
-    from vicesbook.experiments.train import upgrade_checkpoint
+    from vicesbook.experiments.rundir import upgrade_checkpoint
     old = {"env_spec": {"task": "wiping", "options": {"observation": "image"}}}
     assert upgrade_checkpoint(old)["env_spec"]["options"] == {"observation": "image",
                                                               "force_penalty": "excess"}

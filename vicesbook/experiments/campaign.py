@@ -62,6 +62,7 @@ import numpy as np
 import pandas as pd
 
 from vicesbook.experiments.provenance import code_version, software
+from vicesbook.experiments.rundir import atomic_write_text, read_json
 from vicesbook.glstate import agent_render_environment
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -341,19 +342,6 @@ def work_items(plan: Plan) -> list[Item]:
 
 
 # -- state on disk ----------------------------------------------------------------------------
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    from vicesbook.experiments.train import atomic_write_bytes
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, text.encode())
-
-
 def _eval_path(plan: Plan, item: Item) -> Path:
     return item.run_dir(plan) / f"eval_{item.robot}.csv"
 
@@ -413,7 +401,7 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
     process trains it now), partial (a checkpoint, not finished), pending, blocked (waits for
     another item), skipped (phase 2: never learned; an evaluation that is not applicable, see
     :func:`transfer_not_applicable`) or failed."""
-    from vicesbook.experiments.train import run_is_locked
+    from vicesbook.experiments.rundir import run_is_locked
     run_dir = item.run_dir(plan)
     if item.kind == "eval":
         if _eval_path(plan, item).exists():
@@ -421,7 +409,7 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
         why = transfer_not_applicable(plan, item)
         if why:
             return "skipped", why
-        failed = _read_json(run_dir / f"failed_eval_{item.robot}.json")
+        failed = read_json(run_dir / f"failed_eval_{item.robot}.json")
         if failed:
             return "failed", failed.get("error", "")
         run_state, _ = item_state(plan, _run_item(plan, item))
@@ -432,10 +420,10 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
         return "blocked", f"waits for {item.run_id} ({run_state})"
     if (run_dir / "done.json").exists():
         return "done", ""
-    skipped = _read_json(run_dir / "skipped.json")
+    skipped = read_json(run_dir / "skipped.json")
     if skipped:
         return "skipped", skipped.get("reason", "")
-    failed = _read_json(run_dir / "failed.json")
+    failed = read_json(run_dir / "failed.json")
     if failed:
         return "failed", failed.get("error", "")
     if run_is_locked(run_dir):
@@ -678,10 +666,10 @@ def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str
             from vicesbook.experiments.evaluate import stiffness_rise
             from vicesbook.tasks.path_following import VIA_OFFSETS
             steps = result[1]
-            _atomic_write(run_dir / f"trace_{item.robot}.csv", steps.to_csv(index=False))
+            atomic_write_text(run_dir / f"trace_{item.robot}.csv", steps.to_csv(index=False))
             if item.robot == "panda":
                 value = stiffness_rise(steps, VIA_OFFSETS)
-                _atomic_write(run_dir / "stiffness_rise.json", json.dumps(
+                atomic_write_text(run_dir / "stiffness_rise.json", json.dumps(
                     {"value": value if np.isfinite(value) else None, "unit": "1/s^2",
                      "window_steps": 10, "episodes": int(steps["episode"].nunique()),
                      "plan_digest": plan.digest}))
@@ -690,12 +678,12 @@ def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str
         table["train_seed"] = item.seed
         table["profile"] = item.profile
         table["plan_digest"] = plan.digest
-        _atomic_write(_eval_path(plan, item), table.to_csv(index=False))
+        atomic_write_text(_eval_path(plan, item), table.to_csv(index=False))
         return "done"
     if item.kind == "continue" and not (run_dir / "checkpoint.pt").exists():
         ok, why = eligibility(plan, item)
         if ok is False:
-            _atomic_write(run_dir / "skipped.json", json.dumps({"reason": why}))
+            atomic_write_text(run_dir / "skipped.json", json.dumps({"reason": why}))
             return "skipped"
         if ok is None:
             raise RuntimeError(f"{item.id} is not ready: {why}")
@@ -753,7 +741,7 @@ def _run_subprocess(cmd: list[str], log: str, kill_at: float,
 
 def _record_failure(plan: Plan, item: Item, rc: int, error: str) -> None:
     name = f"failed_eval_{item.robot}.json" if item.kind == "eval" else "failed.json"
-    _atomic_write(item.run_dir(plan) / name, json.dumps(
+    atomic_write_text(item.run_dir(plan) / name, json.dumps(
         {"item": item.id, "exit_code": rc, "error": error, "code_version": code_version(),
          "time": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2))
 
@@ -806,7 +794,7 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
     if hours <= 0:
         raise ValueError(f"hours must be > 0, got {hours}")
     plan = plan or load_plan()
-    from vicesbook.experiments.train import ensure_writable
+    from vicesbook.experiments.rundir import ensure_writable
     ensure_writable(plan.runs_dir)  # a clear error now, not at the first checkpoint
     deadline = time.time() + hours * 3600.0
     kill_at = deadline + 120.0
@@ -930,7 +918,7 @@ def _write_table(table: pd.DataFrame, path: Path, plan: Plan, rows: dict | None 
     for key, value in _provenance(plan).items():
         if key not in ("tables_code_version", "plan_digest"):
             table[key] = value
-    _atomic_write(path, table.to_csv(index=False))
+    atomic_write_text(path, table.to_csv(index=False))
     if rows is not None:
         rows[path.name] = len(table)
     return path
@@ -952,8 +940,8 @@ def runs_table(plan: Plan) -> pd.DataFrame:
     for item in training_items(plan):
         run_dir = item.run_dir(plan)
         state, note = item_state(plan, item)
-        cfg = _read_json(run_dir / "config.json") or {}
-        done = _read_json(run_dir / "done.json") or {}
+        cfg = read_json(run_dir / "config.json") or {}
+        done = read_json(run_dir / "done.json") or {}
         row = {"run": item.run_id, "phase": item.phase, "task": item.task,
                "action_space": item.action_space, "seed": item.seed,
                "robot": plan.data["defaults"].get("robot", "panda"), "profile": item.profile,
@@ -991,7 +979,7 @@ def curves_table(plan: Plan) -> pd.DataFrame:
             t.insert(0, "run", item.run_id)
             t.insert(1, "phase", item.phase)
             t["profile"] = item.profile
-            cfg = _read_json(item.run_dir(plan) / "config.json") or {}
+            cfg = read_json(item.run_dir(plan) / "config.json") or {}
             # per iteration, the code that made it (recorded since early in tranche 1: older rows are
             # empty); run_code_version is the code of the run's latest start
             t["code_version"] = (t["code_version"].fillna("") if "code_version" in t else "")
@@ -1026,10 +1014,10 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     for name, table in later.items():
         out[name] = _write_table(table, plan.root / f"{name}.csv", plan, rows)
     out["findings_report"] = plan.root / "findings.md"
-    _atomic_write(out["findings_report"], findings_report(plan, claims, values, ablated,
+    atomic_write_text(out["findings_report"], findings_report(plan, claims, values, ablated,
                                                           sections))
     out["provenance"] = plan.root / TABLES_PROVENANCE
-    _atomic_write(out["provenance"], json.dumps({**_provenance(plan), "rows": rows},
+    atomic_write_text(out["provenance"], json.dumps({**_provenance(plan), "rows": rows},
                                                 indent=2) + "\n")
     return out
 
@@ -1140,7 +1128,7 @@ def run_values(data: _Data, statistic: str, phase: str, task: str, space: str,
         out = {}
         for seed in data.seeds:
             path = data.plan.runs_dir / phase / task / space / f"s{seed}" / "stiffness_rise.json"
-            value = _read_json(path)
+            value = read_json(path)
             if value is not None and value.get("value") is not None:
                 out[seed] = float(value["value"])
         return out

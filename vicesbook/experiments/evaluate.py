@@ -16,7 +16,7 @@ import pandas as pd
 import torch
 
 from vicesbook.experiments.provenance import code_version, portable_path
-from vicesbook.experiments.train import load_checkpoint
+from vicesbook.experiments.rundir import load_checkpoint
 from vicesbook.rl.ppo import Agent, PPOConfig, RunningMeanStd
 from vicesbook.rl.workers import EnvSpec, flatten
 

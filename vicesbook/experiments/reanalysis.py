@@ -74,7 +74,8 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
     variant (skipping those already written); returns how many it ran."""
     from tqdm.auto import tqdm
 
-    from vicesbook.experiments.campaign import _atomic_write, training_items
+    from vicesbook.experiments.campaign import training_items
+    from vicesbook.experiments.rundir import atomic_write_text
     from vicesbook.experiments.evaluate import evaluate
     from vicesbook.tasks.settings import PRESETS
     tr = plan.data.get("transfer", {})
@@ -91,7 +92,7 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
         table.insert(0, "variant", variant)
         table["train_seed"] = item.seed
         table["settings"] = json.dumps(settings)
-        _atomic_write(sawyer_variant_path(item.run_dir(plan), variant), table.to_csv(index=False))
+        atomic_write_text(sawyer_variant_path(item.run_dir(plan), variant), table.to_csv(index=False))
     return len(todo)
 
 

@@ -123,7 +123,7 @@ def sweep(grid: Grid, backend: str = "local", parallel: int | None = None,
     """Run the grid; returns the summary table (also written under ``data/sweeps``)."""
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose one of local, ray")
-    from vicesbook.experiments.train import ensure_writable
+    from vicesbook.experiments.rundir import ensure_writable
     out_dir = ensure_writable(Path(out_dir) if out_dir else ROOT / "data" / "sweeps")
     ensure_writable(grid.runs_dir)
     runs = grid.runs()

@@ -30,9 +30,7 @@ always written into ``config.json`` and the checkpoint's environment spec (toy t
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -44,63 +42,14 @@ import torch
 from tqdm.auto import tqdm
 
 from vicesbook.experiments.provenance import code_version, portable_path, software
+from vicesbook.experiments.rundir import (atomic_torch_save, atomic_write_bytes, ensure_writable,
+                                          load_checkpoint, lock_run)
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
 from vicesbook.tasks.settings import SETTINGS_CLASSES, resolve_settings
 
 PROFILES = ("paper", "vicesbook")
 DEADLINE_MARGIN = 1.25  # an iteration is started only if 1.25 x its estimated time fits
-
-
-class RunLocked(RuntimeError):
-    """Another process is training this run directory."""
-
-
-def lock_run(out: Path):
-    """Hold ``out/.lock`` exclusively (released when the file is closed or the process dies)."""
-    f = open(out / ".lock", "a+")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        raise RunLocked(f"{out} is being trained by another process") from None
-    return f
-
-
-def run_is_locked(out: str | Path) -> bool:
-    """Whether some process holds ``out/.lock`` now."""
-    path = Path(out) / ".lock"
-    if not path.exists():
-        return False
-    with open(path, "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
-        fcntl.flock(f, fcntl.LOCK_UN)
-    return False
-
-
-def ensure_writable(folder: str | Path, need_bytes: int = 50_000_000) -> Path:
-    """Create ``folder`` if needed and check that files can be written there and that the disk
-    has ``need_bytes`` free (a run's checkpoints, tables and logs): a clear error *before* any
-    training starts, instead of a crash at the first checkpoint."""
-    import shutil
-
-    folder = Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".write-test"
-        probe.write_bytes(b"ok")
-        probe.unlink()
-    except OSError as e:
-        raise ValueError(f"cannot write to {folder}: {e.strerror or e}; choose another output "
-                         f"folder") from None
-    free = shutil.disk_usage(folder).free
-    if free < need_bytes:
-        raise ValueError(f"only {free / 1e6:.0f} MB free on the disk of {folder}; a run needs "
-                         f"about {need_bytes / 1e6:.0f} MB")
-    return folder
 
 
 def resolve_task_options(task: str, task_options: dict | None, profile) -> dict:
@@ -115,54 +64,6 @@ def resolve_task_options(task: str, task_options: dict | None, profile) -> dict:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     options["profile"] = profile
     return options
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_torch_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint written by :func:`train`, with a clear error if it is not one."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:
-        raise ValueError(f"{path} is not a readable vicesbook checkpoint ({e})") from None
-    if not isinstance(ckpt, dict) or "env_spec" not in ckpt or "learner" not in ckpt:
-        raise ValueError(f"{path} is not a vicesbook checkpoint (missing env_spec / learner)")
-    return upgrade_checkpoint(ckpt)
-
-
-# Task options whose default changed: what a checkpoint that does not name the option was
-# trained with (its resume, branch and evaluation then keep that meaning).
-LEGACY_TASK_DEFAULTS = {"wiping": {"force_penalty": "excess"}}  # the default before the option existed
-
-
-def upgrade_checkpoint(ckpt: dict) -> dict:
-    """Fill in the options an older checkpoint left to defaults that have changed since
-    (``LEGACY_TASK_DEFAULTS``), so that it keeps the task it was trained on."""
-    spec = ckpt["env_spec"]
-    legacy = LEGACY_TASK_DEFAULTS.get(spec.get("task"), {})
-    missing = {k: v for k, v in legacy.items() if k not in spec.get("options", {})}
-    if missing:
-        ckpt["env_spec"] = {**spec, "options": {**spec.get("options", {}), **missing}}
-    return ckpt
 
 
 def _check_same_run(ckpt: dict, spec: EnvSpec, config: PPOConfig, path: Path,

@@ -40,7 +40,7 @@ Reward per control step (terms in ``task.last_reward_terms``):
   step, 60 N 0.025): 33 times weaker just above the payload, so weak that the first vices proof
   learned to press with a mean of 62 N in contact (the door keeps this form).
   Checkpoints written before ``force_penalty`` existed were trained with ``excess`` and are
-  loaded as such (:data:`vicesbook.experiments.train.LEGACY_TASK_DEFAULTS`);
+  loaded as such (:data:`vicesbook.experiments.rundir.LEGACY_TASK_DEFAULTS`);
 * ``unsafe``: ``-UNSAFE_PENALTY`` at a joint limit or an arm-link (non-tool) contact with the
   table, and the episode terminates;
 * ``diverged``: ``-DIVERGENCE_PENALTY`` = ``-UNSAFE_PENALTY`` if the physics diverges (the episode
