@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from vicesbook.control import ACTION_SPACES, PROFILES, free_space_controller
-from vicesbook.control.action_spaces import Field
+from vicesbook.control.fields import Field
 from vicesbook.control.interpolation import linear_schedule, slerp_schedule, rotate_quat
 from vicesbook.control.operational import orientation_error
 from vicesbook.robots import arm_spec

@@ -12,7 +12,8 @@ from vicesbook.tasks import make
 from vicesbook.glstate import AGENT_RENDER_ENV, agent_render_environment
 from vicesbook.tasks.rendering import (CULL_GROUP, camera_frustum, cullable, outside_frustum,
                                        update_scene_culled)
-from vicesbook.tasks.wiping import IMAGE_SIZE, scripted_policy
+from vicesbook.tasks.wiping import scripted_policy
+from vicesbook.tasks.wiping_camera import IMAGE_SIZE
 
 def _full(task, render, physics):
     """``render(physics)`` with every geom in the scene: what the agent saw before culling."""

@@ -1,15 +1,15 @@
 """The sim-to-real proxy panda_real and the paper's 10-trial wiping protocol (issue 13, part 2)."""
 
-import mujoco
 import numpy as np
 import pytest
 from dm_control import mjcf
 
 from vicesbook.robots import free_space_model
-from vicesbook.robots.real_proxy import RealProxyController
+from vicesbook.control.real_proxy import RealProxyController
 from vicesbook.robots.specs import PANDA, PANDA_REAL
 from vicesbook.tasks import make
-from vicesbook.tasks.wiping import STAIN_PIXEL, scripted_policy, segment_stain
+from vicesbook.tasks.wiping import scripted_policy
+from vicesbook.tasks.wiping_camera import STAIN_PIXEL, segment_stain
 
 
 def test_panda_real_model_perturbations():
@@ -112,19 +112,18 @@ def test_a_windowed_stop_reads_the_moving_average_of_the_force(tiny_policy):
     of the test above, whose samples cross 40 N briefly, does not stop under the window."""
     env = make("wiping", robot="panda_real", observation="lowdim", seed=0)
     env.reset()
-    task = env.task
-    assert task.safety_stop_window == PANDA_REAL.real_proxy.safety_stop_window == 0.002
-    task.safety_stop_window = 0.05
-    ctrl = task.controller
+    ctrl = env.task.controller
+    assert ctrl.has_safety_stop
+    assert ctrl.safety_stop_window == PANDA_REAL.real_proxy.safety_stop_window == 0.002
+    ctrl.safety_stop_window = 0.05
     for f in [0.0] * 10 + [500.0] + [0.0] * 30:
-        task._safety_stop_check(f, ctrl)
-    assert task.meters.safety_stops == 0 and not ctrl.stopped
-    for k in range(25):
-        assert task.meters.safety_stops == 0
-        task._safety_stop_check(41.0, ctrl)
-    assert task.meters.safety_stops == 1 and ctrl.stopped
+        assert not ctrl.safety_check(f)
+    assert not ctrl.stopped
+    for k in range(24):
+        assert not ctrl.safety_check(41.0)
+    assert ctrl.safety_check(41.0) and ctrl.stopped
     # the same press as above, through the whole step path
-    env.task.safety_stop_window = 0.05
+    ctrl.safety_stop_window = 0.05
     ts = env.reset()
     while not ts.last():
         ts = env.step(scripted_policy(env, press_depth=0.03, stiffness_z=400.0))

@@ -13,7 +13,8 @@ from vicesbook.robots import tools
 from vicesbook.tasks import make
 from vicesbook.tasks import door as door_module
 from vicesbook.tasks import path_following, wiping
-from vicesbook.tasks.base import PAYLOAD, ContactForceMeter, Meters
+from vicesbook.constants import PAYLOAD
+from vicesbook.tasks.meters import ContactForceMeter, Meters
 
 G = 9.81
 
@@ -334,7 +335,7 @@ def test_via_point_passed_within_a_step_is_counted():
             if via is not None and i == steps - 1:
                 task.via_points[0] = via
             env.step(action)
-        return task, start, np.vstack((task.substep_ee_pos, task._ee(env.physics)))
+        return task, start, np.vstack((task.step_meters.ee_pos, task._ee(env.physics)))
 
     _, start, path = run()
     end = path[-1]

@@ -10,7 +10,7 @@ from vicesbook.robots import PHYSICS_TIMESTEP
 from vicesbook.tasks import make
 from vicesbook.tasks import door as door_module
 from vicesbook.tasks import path_following, wiping
-from vicesbook.tasks.base import ContactForceMeter
+from vicesbook.tasks.meters import ContactForceMeter
 
 TASK_OPTIONS = {"path_following": {}, "door": {}, "wiping": {"observation": "lowdim"}}
 

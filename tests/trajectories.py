@@ -8,7 +8,9 @@ observation (images as a SHA-1 of their bytes), the reward terms, every meter of
 ``task.meters.summary()``, the last substep's ``ctrl``, ``qfrc_actuator``, ``qpos`` and ``qvel``.
 
     python tests/trajectories.py record OUT.npz      # record every case
-    python tests/trajectories.py compare A.npz B.npz # bit for bit; names the first difference
+    python tests/trajectories.py compare A.npz B.npz [KEY_SUFFIX...]
+        # bit for bit; names the first difference; arrays whose key ends with a KEY_SUFFIX may
+        # be missing from one file (a meter removed on purpose, e.g. meter/force_mean)
 
 Bit-identical results are a property of one host and one build (MuJoCo, NumPy and BLAS pick
 kernels by CPU); ``compare`` is for before/after a change on the same machine.
@@ -107,9 +109,9 @@ def record(path: str) -> None:
     np.savez_compressed(path, **arrays)
 
 
-def compare(a_path: str, b_path: str) -> int:
+def compare(a_path: str, b_path: str, removed: tuple[str, ...] = ()) -> int:
     a, b = np.load(a_path), np.load(b_path)
-    missing = sorted(set(a.files) ^ set(b.files))
+    missing = sorted(k for k in set(a.files) ^ set(b.files) if not k.endswith(tuple(removed)))
     bad = []
     for key in sorted(set(a.files) & set(b.files)):
         x, y = a[key], b[key]
@@ -134,7 +136,7 @@ def compare(a_path: str, b_path: str) -> int:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "record":
         record(sys.argv[2])
-    elif len(sys.argv) == 4 and sys.argv[1] == "compare":
-        sys.exit(compare(sys.argv[2], sys.argv[3]))
+    elif len(sys.argv) >= 4 and sys.argv[1] == "compare":
+        sys.exit(compare(sys.argv[2], sys.argv[3], tuple(sys.argv[4:])))
     else:
         sys.exit(__doc__)

@@ -5,7 +5,7 @@
 
 Prints env steps/s and the ratio to raw physics for both backends (``numpy``: the reference laws
 in the Python loop of ``ArmController.substep``; ``compiled``: each control step as one compiled
-call, ``vicesbook.control.fused``), measured interleaved in one run; writes
+call, ``vicesbook.control.period``), measured interleaved in one run; writes
 data/benchmarks/action_spaces.csv with the config and code version. Target for ``vices``:
 >= 560 env steps/s (8x robosuite's measured 70).
 """

@@ -3,7 +3,7 @@ same scene, measured interleaved in one run on one core (Panda).
 
     python tests/benchmarks/bench_task_loop.py [--steps 200] [--repeats 3] [--tasks door ...]
 
-Loops (see vicesbook.control.fused):
+Loops (see vicesbook.control.period):
 
 * ``compiled``: the default, one compiled call per control step (``CompiledPeriod``);
 * ``reference``: the Python loop per 2 ms substep with the compiled end-effector law

@@ -39,70 +39,24 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from vicesbook.control import compiled, joint, operational
+from vicesbook.control import joint, kernels, operational
+from vicesbook.control.fields import Field
 from vicesbook.control.interpolation import linear_schedule, rotate_quat, slerp_schedule
 from vicesbook.control.profile import (LINEAGE_JOINT_VELOCITY_KV, ControllerProfile,
                                        lineage_per_joint, resolve_profile)
+from vicesbook.control.state import RobotState
 
 # the VICES lineage's per-joint numbers for 7-joint arms (a 6-joint arm gets them mapped by joint
 # role: vicesbook.control.profile.lineage_per_joint)
 LINEAGE_TORQUE_FRACTION = (0.5, 0.5, 0.5, 0.2, 0.2, 0.1, 0.1)
 LINEAGE_JOINT_KP_MIN = (10.0, 10.0, 10.0, 10.0, 10.0, 1.0, 1.0)  # 1/s^2
 LINEAGE_JOINT_KP_MAX = (100.0, 100.0, 100.0, 100.0, 50.0, 30.0, 10.0)  # 1/s^2
-from vicesbook.control.state import RobotState
 
 N_SUBSTEPS = 25  # physics steps of 2 ms per 50 ms (20 Hz) policy step, paper section V
-
-
-@dataclass(frozen=True)
-class Field:
-    """One named slice of the action vector and its physical meaning.
-
-    ``scale="linear"``: value = low + (a + 1) / 2 (high - low).
-    ``scale="log"``: value = exp(log low + (a + 1) / 2 (log high - log low)), so equal action
-    steps are equal stiffness *ratios* (a = 0 gives the geometric mean sqrt(low high)).
-    """
-
-    name: str
-    low: np.ndarray
-    high: np.ndarray
-    unit: str
-    scale: str = "linear"
-    doc: str = ""
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "low", np.atleast_1d(np.asarray(self.low, dtype=float)))
-        object.__setattr__(self, "high", np.atleast_1d(np.asarray(self.high, dtype=float)))
-        if self.low.shape != self.high.shape:
-            raise ValueError(f"field {self.name!r}: low and high differ in shape")
-        if self.scale not in ("linear", "log"):
-            raise ValueError(f"field {self.name!r}: unknown scale {self.scale!r}; choose linear, log")
-        if self.scale == "log" and np.any(self.low <= 0):
-            raise ValueError(f"field {self.name!r}: a log scale needs low > 0")
-
-    @property
-    def size(self) -> int:
-        return self.low.size
-
-    def to_physical(self, a: np.ndarray) -> np.ndarray:
-        """Map normalised actions in [-1, 1] to physical values."""
-        u = 0.5 * (np.asarray(a, dtype=float) + 1.0)
-        if self.scale == "log":
-            return np.exp(np.log(self.low) + u * (np.log(self.high) - np.log(self.low)))
-        return self.low + u * (self.high - self.low)
-
-    def to_action(self, value: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`to_physical` (values outside the range map outside [-1, 1])."""
-        value = np.broadcast_to(np.asarray(value, dtype=float), self.low.shape)
-        if self.scale == "log":
-            u = (np.log(value) - np.log(self.low)) / (np.log(self.high) - np.log(self.low))
-        else:
-            u = (value - self.low) / (self.high - self.low)
-        return 2.0 * u - 1.0
 
 
 def _check_config(cls, overrides: dict):
@@ -123,6 +77,33 @@ def _row(x, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
 
 
+class KernelArguments(NamedTuple):
+    """An action space's law as the compiled period's kernel reads it, for the current control
+    step (set by the space's last ``plan``): :meth:`ActionSpace.kernel_arguments`.
+
+    ``law``: 0 joint torque, 1 joint velocity, 2 joint impedance (position), 3 end-effector
+    impedance. Per-substep rows (``n_substeps`` of them): ``target`` (tau, N m; qdot, rad/s; or
+    q, rad), ``kp`` and ``kd`` (joint or end-effector gains), ``pos`` and ``quat`` (the
+    end-effector goal). ``kv``: the joint-velocity gains. ``posture_*``: the end-effector law's
+    null-space posture (``posture_on`` False: none); ``form_code``: its Lambda form
+    (``kernels.FORM_CODES``). A law ignores the entries it does not use; they are placeholders
+    of the right type, so that the kernel is compiled once for every space.
+    """
+
+    law: int
+    target: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    kv: np.ndarray
+    pos: np.ndarray
+    quat: np.ndarray
+    posture_q0: np.ndarray
+    posture_kp: float
+    posture_kd: float
+    posture_on: bool
+    form_code: int
+
+
 class ActionSpace:
     """Base class. Subclasses define ``name``, ``fields`` and the plan / torque methods.
 
@@ -141,7 +122,7 @@ class ActionSpace:
         if n_substeps < 1:
             raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
         self.profile = resolve_profile(profile)
-        self.backend = compiled.check_backend(backend or compiled.default_backend())
+        self.backend = kernels.check_backend(backend or kernels.default_backend())
         self.n_substeps = n_substeps
         self.n_joints = home.q.size
         self.home = home
@@ -219,6 +200,27 @@ class ActionSpace:
     def torque(self, k: int, state: RobotState) -> np.ndarray:
         raise NotImplementedError
 
+    # --- the compiled period's view -------------------------------------------------------------
+    def kernel_arguments(self) -> KernelArguments:
+        """This control step's law for the compiled kernel (see :class:`KernelArguments`)."""
+        raise ValueError(f"no compiled law for action space {self.name!r}; use backend='numpy'")
+
+    def has_kernel_law(self) -> bool:
+        """Whether the compiled kernel computes this space's torque: its law is one of the four
+        the kernel knows (the class that defines ``kernel_arguments``), and no subclass has
+        redefined ``torque``."""
+        owner = next(c for c in type(self).__mro__ if "kernel_arguments" in vars(c))
+        return owner is not ActionSpace and type(self).torque is owner.torque
+
+    def _kernel_arguments(self, law: int, target=None, kp=None, kd=None, kv=None, pos=None,
+                          quat=None, posture=None) -> KernelArguments:
+        empty2, empty1 = np.zeros((self.n_substeps, 1)), np.zeros(1)
+        posture = posture or (np.zeros(self.n_joints), 0.0, 0.0, False, 0)
+        return KernelArguments(law, empty2 if target is None else target,
+                               empty2 if kp is None else kp, empty2 if kd is None else kd,
+                               empty1 if kv is None else kv, empty2 if pos is None else pos,
+                               empty2 if quat is None else quat, *posture)
+
     def __repr__(self) -> str:
         return f"<ActionSpace {self.name}: {self.describe_layout()}>"
 
@@ -266,6 +268,9 @@ class JointTorque(ActionSpace):
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
         return joint.joint_torque(state, self._tau[k])
+
+    def kernel_arguments(self) -> KernelArguments:
+        return self._kernel_arguments(0, target=self._tau)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -321,6 +326,9 @@ class JointVelocity(ActionSpace):
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
         return joint.joint_velocity(state, self._qdot[k], self.kv)
+
+    def kernel_arguments(self) -> KernelArguments:
+        return self._kernel_arguments(1, target=self._qdot, kv=self.kv)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -400,13 +408,16 @@ class JointPosition(ActionSpace):
         else:  # the same rows, compiled (one call instead of ~20 small numpy ones)
             shape, n = (self.n_substeps, self.n_joints), self.n_joints
             self._q, self._kp, self._kd = np.empty(shape), np.empty(shape), np.empty(shape)
-            compiled.linear_rows(_row(q0, n), _row(q_goal, n), self.interpolate, self._q)
-            compiled.gain_rows(_row(kp0, n), _row(kp, n), _row(zeta0, n), _row(zeta, n),
+            kernels.linear_rows(_row(q0, n), _row(q_goal, n), self.interpolate, self._q)
+            kernels.gain_rows(_row(kp0, n), _row(kp, n), _row(zeta0, n), _row(zeta, n),
                                self.interpolate, self._kp, self._kd)
         self._prev = (np.asarray(q_goal, float).copy(), kp, zeta)
 
     def torque(self, k: int, state: RobotState) -> np.ndarray:
         return joint.joint_impedance(state, self._q[k], self._kp[k], self._kd[k])
+
+    def kernel_arguments(self) -> KernelArguments:
+        return self._kernel_arguments(2, target=self._q, kp=self._kp, kd=self._kd)
 
 
 class JointImpedance(JointPosition):
@@ -482,7 +493,7 @@ class EEImpedance(ActionSpace):
         self._posture_q0 = home.q.copy() if self.posture is None else self.posture.q0
         self._posture_kp = 0.0 if self.posture is None else float(self.posture.kp)
         self._posture_kd = 0.0 if self.posture is None else float(self.posture.kd)
-        self._form_code = compiled.FORM_CODES[self.profile.lambda_form]
+        self._form_code = kernels.FORM_CODES[self.profile.lambda_form]
         self._no_jdot = np.zeros(6)
         if self.profile.jdot and self.backend == "compiled" and home.jdot_qdot is None:
             raise ValueError("the profile's jdot needs states read with Jdot qdot")
@@ -506,7 +517,7 @@ class EEImpedance(ActionSpace):
             quat_goal = rotate_quat(values["delta_ori"], state.ee_quat_world)
         else:
             quat_goal = np.empty(4)
-            compiled.rotate_quat(values["delta_ori"], state.ee_quat_world, quat_goal)
+            kernels.rotate_quat(values["delta_ori"], state.ee_quat_world, quat_goal)
         self.set_goal(pos_goal, quat_goal, *self._gains(values))
 
     def set_goal(self, pos_goal: np.ndarray, quat_goal: np.ndarray, kp: np.ndarray,
@@ -523,9 +534,9 @@ class EEImpedance(ActionSpace):
         else:  # the same rows, compiled (one call instead of ~40 small numpy ones)
             self._pos, self._quat = np.empty((n, 3)), np.empty((n, 4))
             self._kp, self._kd = np.empty((n, 6)), np.empty((n, 6))
-            compiled.linear_rows(_row(p0, 3), _row(pos_goal, 3), self.interpolate, self._pos)
-            compiled.slerp_rows(_row(q0, 4), _row(quat_goal, 4), self.interpolate, self._quat)
-            compiled.gain_rows(_row(kp0, 6), _row(kp, 6), _row(zeta0, 6), _row(zeta, 6),
+            kernels.linear_rows(_row(p0, 3), _row(pos_goal, 3), self.interpolate, self._pos)
+            kernels.slerp_rows(_row(q0, 4), _row(quat_goal, 4), self.interpolate, self._quat)
+            kernels.gain_rows(_row(kp0, 6), _row(kp, 6), _row(zeta0, 6), _row(zeta, 6),
                                self.interpolate, self._kp, self._kd)
         self._prev = (np.asarray(pos_goal, float).copy(), self._quat[-1].copy(), kp, zeta)
 
@@ -535,7 +546,7 @@ class EEImpedance(ActionSpace):
                                             self._kd[k], self.posture, self.profile.lambda_form,
                                             self.profile.jdot)
         out = np.empty(self.n_joints)
-        compiled.ee_impedance_torque(
+        kernels.ee_impedance_torque(
             state.jac_world, state.lambda_inv, state.mass_matrix, state.bias, state.q, state.qdot,
             state.ee_twist_world, state.ee_pos_world, state.ee_quat_world, self._pos[k],
             self._quat[k], self._kp[k], self._kd[k], self._posture_q0, self._posture_kp,
@@ -543,6 +554,12 @@ class EEImpedance(ActionSpace):
             self._no_jdot if state.jdot_qdot is None else state.jdot_qdot, self.profile.jdot,
             state.torque_limit, out)
         return out
+
+    def kernel_arguments(self) -> KernelArguments:
+        return self._kernel_arguments(
+            3, kp=self._kp, kd=self._kd, pos=self._pos, quat=self._quat,
+            posture=(self._posture_q0, self._posture_kp, self._posture_kd,
+                     self.posture is not None, self._form_code))
 
 
 class EELow(EEImpedance):

@@ -34,12 +34,16 @@ class ArmController:
             :class:`~vicesbook.control.profile.ControllerProfile`): Lambda form, Jdot, stiffness
             scale, joint-velocity gains and the torque limits the laws saturate at.
         backend: ``compiled`` (default with numba) or ``numpy`` (the reference law, to step
-            through): see :mod:`vicesbook.control.compiled`.
+            through): see :mod:`vicesbook.control.kernels`.
         **options: action-space options (see the config dataclasses in ``action_spaces``).
 
     ``step(action)`` returns False when the physics diverged during the step (MuJoCo's bad-qacc
     warning fired, or a state became non-finite); the caller should end the episode.
     """
+
+    # a safety stop that reads the contact force at every substep (the sim-to-real proxy's,
+    # :class:`~vicesbook.control.real_proxy.RealProxyController`); none on a simulated arm
+    has_safety_stop = False
 
     def __init__(self, physics, arm: Arm, action_space: str | ActionSpace,
                  n_substeps: int = N_SUBSTEPS,
@@ -76,6 +80,28 @@ class ArmController:
         self.last_torque = np.zeros(len(arm.actuators))
 
     @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled model the controller steps (``physics.model.ptr``)."""
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The data the controller steps (``physics.data.ptr``)."""
+        return self._data
+
+    @property
+    def ctrl_slice(self) -> slice:
+        """The arm's motors in ``data.ctrl``."""
+        return self._ctrl
+
+    def finish_period(self, period) -> None:
+        """Called by a compiled period after its substeps: its last torque becomes
+        ``last_torque`` and its last state ``last_state`` (read from the kernel's buffers when
+        asked for)."""
+        self.last_torque = period.record.torque[-1].copy()
+        self._last_state, self._last_period = None, period
+
+    @property
     def last_state(self) -> RobotState | None:
         """The snapshot the last torque (``last_torque``) was computed from."""
         if self._last_state is None and self._last_period is not None:
@@ -88,17 +114,17 @@ class ArmController:
 
     def compiled_period(self, meters=(), record_geoms=(), contact_torque_lever: float = 0.05,
                         dt: float | None = None):
-        """A :class:`~vicesbook.control.fused.CompiledPeriod` of this controller: a control
+        """A :class:`~vicesbook.control.period.CompiledPeriod` of this controller: a control
         period (``plan`` + n substeps + meters) as one compiled call; None where the action
         space's backend is ``numpy``, numba is missing, or a subclass redefines the substep or the
         action space's ``torque`` (then use :meth:`substeps`). ``dt``: the meters' time step, s
         (default: the model's)."""
-        from vicesbook.control import fused
-        if (self.space.backend != "compiled" or not fused.AVAILABLE
+        from vicesbook.control.period import AVAILABLE, CompiledPeriod
+        if (self.space.backend != "compiled" or not AVAILABLE
                 or type(self).substep is not ArmController.substep  # e.g. the real proxy's
-                or not fused.has_compiled_law(self.space)):
+                or not self.space.has_kernel_law()):
             return None
-        return fused.CompiledPeriod(self, meters, record_geoms, contact_torque_lever, dt)
+        return CompiledPeriod(self, meters, record_geoms, contact_torque_lever, dt)
 
     def home_state(self) -> RobotState:
         """The state at the arm's nominal configuration, at rest (restores the current state)."""
@@ -120,6 +146,12 @@ class ArmController:
         """Start an episode from the current physics state: targets = current pose."""
         self.space.reset(self.read_state())
 
+    def begin_episode(self, random_state) -> None:
+        """:meth:`reset`, at the start of a task's episode; ``random_state`` (the episode's
+        ``numpy.random.RandomState``) is for controllers with noise of their own (the sim-to-real
+        proxy draws its noise seed from it; this one draws nothing)."""
+        self.reset()
+
     def step(self, action) -> bool:
         """Apply one policy action over ``n_substeps`` physics steps. Returns ``ok``."""
         action = self.space.validate(action)
@@ -130,7 +162,7 @@ class ArmController:
 
         ``plan`` sets the action space's targets, e.g. ``space.plan(action, state)`` or an
         absolute ``space.set_goal(...)``. Returns False when the physics diverged. Runs as one
-        compiled call (:mod:`vicesbook.control.fused`) where it can, with the torques and states
+        compiled call (:mod:`vicesbook.control.period`) where it can, with the torques and states
         of the Python loop of :meth:`substep` to 1e-9; ``use_compiled_period = False`` or
         ``backend="numpy"`` keeps that loop, to step through.
         """

@@ -105,7 +105,28 @@ class StateReader:
 
     @property
     def dofs(self) -> slice:
+        """The arm's degrees of freedom (``qvel``, ``qfrc_bias`` entries)."""
         return self._dofs
+
+    @property
+    def qpos(self) -> slice:
+        """The arm's ``qpos`` entries."""
+        return self._qpos
+
+    @property
+    def site_id(self) -> int:
+        """The end-effector site."""
+        return self._site
+
+    @property
+    def site_body(self) -> int:
+        """The body that carries the end-effector site."""
+        return self._site_body
+
+    @property
+    def torque_limit(self) -> np.ndarray:
+        """(n,) the torque limits the laws saturate at, N m (read-only)."""
+        return self._torque_limit
 
     def read_kinematics(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Only ``(ee_pos_world, ee_quat_world, jac_world)``: enough after ``mj_kinematics`` +

@@ -8,7 +8,7 @@ moved abruptly and triggered the safety mechanism." Its images were the composit
 segmentation of the real camera's image onto a simulator render that tracks the robot.
 
 :func:`protocol` does the same with ``robot="panda_real"`` (see
-:mod:`vicesbook.robots.real_proxy`: perturbed masses, 4 x joint damping and friction, 4 ms
+:mod:`vicesbook.control.real_proxy`: perturbed masses, 4 x joint damping and friction, 4 ms
 latency, torque and encoder noise, datasheet torque limits, the 40 N safety stop) and the wiping
 task's ``image_pipeline="real_proxy"`` (see :mod:`vicesbook.tasks.wiping`):
 
@@ -143,13 +143,14 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
         options["time_limit"] = float(time_limit)
     env = make("wiping", robot=robot, action_space=spec["action_space"], seed=seed, **options)
     task = env.task
+    controller = task.controller
     if stop_window is not None:
-        if task.safety_stop_window is None:
+        if not controller.has_safety_stop:
             raise ValueError(f"stop_window needs the sim-to-real proxy (robot 'panda_real'); "
                              f"{robot!r} has no safety stop")
         if not stop_window > 0:
             raise ValueError(f"stop_window must be > 0 s, got {stop_window!r}")
-        task.safety_stop_window = float(stop_window)
+        controller.safety_stop_window = float(stop_window)
     rows, traces, forces = [], [], []
     try:
         for i in range(trials):
@@ -160,13 +161,14 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
                 ts = env.step(policy(ts.observation))
                 total += float(ts.reward)
                 step += 1
-                pad = task.substep_ee_pos[-1]
-                net = task._force_meter.net_force()
+                record = task.step_record()
+                pad = record.ee_pos[-1]
+                net = task.contact_net_force()
                 steps.append({"step": step, "time": env.physics.time(),
                               "height": float(env.physics.bind(task.arm.ee_site).xpos[2]
                                               - task.table_height),
                               "force_x": float(net[0]), "force_y": float(net[1]),
-                              "force_z": float(net[2]), "force_max": float(task.step_force_max),
+                              "force_z": float(net[2]), "force_max": record.force_max,
                               "wiped_fraction": float(task.wiped.mean()),
                               "pad_x": float(pad[0]), "pad_y": float(pad[1])})
             summary = task.episode_summary()
@@ -189,7 +191,7 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
                 "table_drop": float(table_drop), "table_friction": float(table_friction),
                 "seeds": list(range(seed, seed + trials)), "success_fraction": success_fraction,
                 "time_limit": options.get("time_limit"),
-                "stop_window": task.safety_stop_window}
+                "stop_window": getattr(controller, "safety_stop_window", None)}
     return SimToRealResult(successes=int(table["success"].sum()),
                            safety_stops=int(table["safety_stop"].sum()), trials=table,
                            traces=traces, forces=forces, settings=settings)

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from vicesbook.constants import PAYLOAD
+
 import numpy as np
 
 
@@ -113,7 +115,7 @@ class RealProxySpec:
     torque_noise_std: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.05, 0.05, 0.05)
     encoder_noise_std: float = 2e-4
     velocity_noise_std: float = 5e-3
-    safety_stop_force: float = 40.0
+    safety_stop_force: float = PAYLOAD
     safety_stop_window: float = 0.002
     brake_damping: float = 10.0
 
@@ -254,7 +256,7 @@ ARMS: dict[str, ArmSpec] = {spec.name: spec
 # (87 N m on joints 1-4, 12 N m on joints 5-7: joint 5 drops from robosuite's 80 to 12), link
 # masses and inertias perturbed +-15 % (seed 2019), joint damping and friction 4 x the Panda's,
 # 4 ms actuation latency, torque and encoder noise, and a safety stop above the 40 N payload
-# (see RealProxySpec and vicesbook.robots.real_proxy). Not in ARMS (the simulated arms the
+# (see RealProxySpec and vicesbook.control.real_proxy). Not in ARMS (the simulated arms the
 # transfer matrix covers): a stand-in for the real robot, looked up by arm_spec like any arm.
 REAL_PROXY = RealProxySpec()
 PANDA_REAL = replace(

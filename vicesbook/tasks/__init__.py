@@ -7,7 +7,9 @@ import inspect
 
 from vicesbook.control.action_spaces import ACTION_SPACES
 from vicesbook.robots.specs import ARMS, PROXY_ARMS
-from vicesbook.tasks.base import ControlledEnvironment, ControlledTask, Meters
+from vicesbook.tasks.base import ControlledTask
+from vicesbook.tasks.environment import ControlledEnvironment
+from vicesbook.tasks.meters import Meters, StepRecord
 
 
 # task name -> (module, class), imported on first use
@@ -76,5 +78,5 @@ def task_options(task: str) -> list[str]:
     return [n for n in params if n not in ("self", "robot", "action_space")]
 
 
-__all__ = ["TASKS", "TASK_CLASSES", "ControlledEnvironment", "ControlledTask", "Meters", "make",
-           "check_names", "task_class", "task_options"]
+__all__ = ["TASKS", "TASK_CLASSES", "ControlledEnvironment", "ControlledTask", "Meters",
+           "StepRecord", "make", "check_names", "task_class", "task_options"]

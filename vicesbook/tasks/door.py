@@ -250,7 +250,7 @@ class DoorOpening(ControlledTask):
         """This step's force penalty (>= 0) under the settings' ``force_penalty`` form."""
         st = self.settings
         if st.force_penalty == "excess_mean":
-            return st.force_weight * self.step_force_excess
+            return st.force_weight * self.step_meters.force_excess
         force, torque = self.wrist_wrench()
         penalty = st.force_weight * force if force > st.force_threshold else 0.0
         if torque > 0.1 * st.force_threshold:

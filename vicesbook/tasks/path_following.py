@@ -109,7 +109,7 @@ class PathFollowing(ControlledTask):
         # the episode before the diverging step (which after_step has already counted)
         done = max(self.meters.steps - 1, 0)
         steps_total = int(round(self.time_limit / CONTROL_TIMESTEP))
-        per_step = self.step_start_energy / max(done, 1)
+        per_step = self.step_meters.start_energy / max(done, 1)
         return float(self.settings.hit_bonus
                      + self.energy_penalty * per_step * max(steps_total - done, 0))
 
@@ -153,7 +153,7 @@ class PathFollowing(ControlledTask):
         hit_now = False
         if self.n_hit < n:
             if st.hit_check == "swept":
-                path = np.vstack((self.substep_ee_pos, self._ee(physics)))
+                path = np.vstack((self.step_meters.ee_pos, self._ee(physics)))
                 start = 0
                 while self.n_hit < n:
                     i = first_segment_within(path[start:], self.via_points[self.n_hit],

@@ -28,7 +28,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from vicesbook.control.compiled import _njit
+from vicesbook.control.kernels import cached_njit
 
 CULL_GROUP = mujoco.mjNGROUP - 1  # where a culled geom is moved while the scene is built
 CULL_MARGIN = 0.01  # m: how far outside a plane a box must be
@@ -50,7 +50,7 @@ def camera_frustum(scene: mujoco.MjvScene, aspect: float):
             np.asarray(cam.up, float), slopes, near)
 
 
-@_njit
+@cached_njit
 def _planes(forward, up, slopes, pos, near):
     """The frustum's 4 side planes and its near plane in world coordinates: outward unit normals
     (5, 3) and offsets (5,), a point p being outside plane j where normals[j] . p > offsets[j]."""
@@ -74,7 +74,7 @@ def _planes(forward, up, slopes, pos, near):
     return normals, offsets
 
 
-@_njit
+@cached_njit
 def _outside_boxes(centers, axes, half_sizes, normals, offsets, margin, out):
     """out[i] = box i (centre, axes (3, 3) as columns, half sizes) lies beyond one plane by more
     than ``margin``."""
@@ -91,7 +91,7 @@ def _outside_boxes(centers, axes, half_sizes, normals, offsets, margin, out):
                 break
 
 
-@_njit
+@cached_njit
 def _culled_geoms(xpos, xmat, aabb, rbound, gtype, group, shown, normals, offsets, margin, out):
     """Fill ``out`` with the ids of the shown meshes whose posed bounding box lies outside the
     frustum; returns their number."""

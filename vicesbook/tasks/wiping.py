@@ -73,19 +73,18 @@ learn, and :func:`scripted_policy` does it.
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
-from dm_env import specs
 
 from vicesbook.control.ik import solve_ik
 from vicesbook.control.operational import orientation_error
-from vicesbook.glstate import note_context
 from vicesbook.robots.tools import pad_solref
-from vicesbook.tasks.base import (PAYLOAD, START_NOISE, ContactForceMeter, ControlledTask,
-                                  joint_observables)
-from vicesbook.tasks.rendering import update_scene_culled
+from vicesbook.constants import PAYLOAD
+from vicesbook.tasks.base import START_NOISE, ControlledTask, joint_observables
+from vicesbook.tasks.meters import ContactForceMeter
+from vicesbook.tasks.wiping_camera import (IMAGE_PIPELINES, REAL_CAMERA_SHIFT, REAL_CAMERA_TURN,
+                                           WipingCamera, _AgentImage)
 from vicesbook.tasks.settings import PRESETS, resolve_settings
 
 N_ELEMENTS = 30
@@ -104,8 +103,8 @@ WIPE_CHECK_EVERY = 5  # physics steps
 # payload and about half of what the scripted pressing reference applies in contact (19-29 N on
 # the Sawyer and the Panda, seed 0; the paper's VICES agents pressed with a 28 N mean), and 3-8
 # times a light touch: ee_low, whose spring can push at most kp Lambda delta = 10 1/s^2 x ~5 kg x
-# 0.03 m, rests on the table at 1-3 N (previously it wiped 47-77 % that way), and a light-touch
-# VICES policy pressed ~5 N.
+# 0.03 m, rests on the table at 1-3 N, which wipes nothing here (a contact rule without this
+# threshold let it wipe 47-77 %: CHANGELOG.md), and a light-touch VICES policy pressed ~5 N.
 WIPE_FORCE_THRESHOLD = 10.0
 WIPE_REWARD = 1.0
 COMPLETION_BONUS = 10.0
@@ -118,27 +117,7 @@ LINEAGE_PRESSING_PER_NEWTON = 0.01  # the authors' pressing reward: wipe_contact
 PAPER_TEXT = PRESETS["wiping"]["paper_text"]
 DIVERGENCE_PENALTY = UNSAFE_PENALTY  # the harshest termination penalty of the task
 TIME_LIMIT = 15.0  # s: 300 control steps
-IMAGE_SIZE = 48  # px
 OBSERVATIONS = ("image", "lowdim")
-# The paper's sim-to-real image pipeline (section V-C), ``image_pipeline="real_proxy"``: a "real"
-# camera image, rendered at REAL_IMAGE_SIZE with the visual meshes (not the collision geoms), a warmer and
-# brighter light, a whiteboard-white table, a darker marker-blue stain and pixel noise, from a
-# camera REAL_CAMERA_SHIFT away from the agent's and turned by REAL_CAMERA_TURN; the stain is
-# segmented by colour (blue dominance: b >= SEGMENT_MIN_BLUE and b - max(r, g) >=
-# SEGMENT_MARGIN, in [0, 1]), the mask (reduced to 48 x 48 by block majority if REAL_IMAGE_SIZE were larger) is
-# painted in STAIN_PIXEL onto a clean agent render (no stain) of the
-# same state: that composite is the agent's image.
-IMAGE_PIPELINES = ("sim", "real_proxy")
-REAL_IMAGE_SIZE = IMAGE_SIZE  # px (the agent renderer's: one GL context)
-REAL_CAMERA_SHIFT = (0.006, -0.004, 0.010)  # m, table frame
-REAL_CAMERA_TURN = np.deg2rad(1.0)  # rad about the vertical, plus a ~0.6 degree tilt
-REAL_LIGHT_GAIN = (1.15, 1.05, 0.85)  # RGB gain of every light's diffuse colour
-REAL_TABLE_RGBA = (0.96, 0.96, 0.93, 1.0)  # a whiteboard
-REAL_STAIN_RGB = (0.05, 0.20, 0.60)  # a marker
-REAL_PIXEL_NOISE = 4.0  # std of the camera's pixel noise, in 0-255 units
-SEGMENT_MIN_BLUE = 0.25
-SEGMENT_MARGIN = 0.12
-STAIN_PIXEL = (83, 159, 255)  # uint8 RGB painted where the stain is segmented: the sim render of a stain disc
 
 
 class Table(composer.Entity):
@@ -199,7 +178,7 @@ def random_stain(random_state: np.random.RandomState, n: int = N_ELEMENTS) -> np
     return points
 
 
-class SurfaceWiping(ControlledTask):
+class SurfaceWiping(WipingCamera, ControlledTask):
     """Surface wiping with the soft wiping tool."""
 
     def __init__(self, robot: str = "panda", action_space: str = "vices",
@@ -435,9 +414,9 @@ class SurfaceWiping(ControlledTask):
         if st.force_penalty == "over_max" and force > st.pressure_max:
             terms["force"] = -st.force_weight * force
         elif st.force_penalty == "task_option":
-            terms["force"] = -self.force_weight * (self.step_force_over
+            terms["force"] = -self.force_weight * (self.step_meters.force_over
                                                    if self.force_penalty == "lineage"
-                                                   else self.step_force_excess)
+                                                   else self.step_meters.force_excess)
         if st.pressing_reward > 0 and st.touch_threshold < force <= st.pressure_max:
             terms["pressing"] = st.pressing_reward + LINEAGE_PRESSING_PER_NEWTON * force
         self._terms = terms
@@ -454,8 +433,8 @@ class SurfaceWiping(ControlledTask):
             "wipe": WIPE_REWARD * newly,
             "complete": COMPLETION_BONUS if (newly and n_wiped == N_ELEMENTS) else 0.0,
             "contact": CONTACT_REWARD * self._pad_contact_substeps / self.controller.n_substeps,
-            "force": -self.force_weight * (self.step_force_over if self.force_penalty == "lineage"
-                                           else self.step_force_excess),
+            "force": -self.force_weight * (self.step_meters.force_over if self.force_penalty == "lineage"
+                                           else self.step_meters.force_excess),
             "unsafe": -UNSAFE_PENALTY if unsafe else 0.0,
         }
 
@@ -467,95 +446,6 @@ class SurfaceWiping(ControlledTask):
 
     def _should_terminate(self, physics) -> bool:
         return bool(self._collision_now or self.wiped.all())
-
-    def _update_scene(self, renderer, physics, camera_id: int, option) -> None:
-        if self.cull_outside_view:
-            update_scene_culled(renderer, physics.model.ptr, physics.data.ptr, camera_id, option)
-        else:
-            renderer.update_scene(physics.data.ptr, camera=camera_id, scene_option=option)
-
-    def render_agent_image(self, physics) -> np.ndarray:
-        """The agent's 48x48 RGB view (cheap settings: collision geoms only, no shadows,
-        reflections or skybox; MuJoCo's own renderer, ~20 % faster than dm_control's here;
-        the geoms outside the view culled, see :mod:`vicesbook.tasks.rendering`)."""
-        if self._renderer is None:
-            note_context()
-            self._renderer = mujoco.Renderer(physics.model.ptr, IMAGE_SIZE, IMAGE_SIZE)
-            self._scene_option = mujoco.MjvOption()
-            self._scene_option.geomgroup[:] = 0
-            self._scene_option.geomgroup[0] = 1
-        r = self._renderer
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                     mujoco.mjtRndFlag.mjRND_SKYBOX):
-            r.scene.flags[flag] = 0
-        # the geoms outside the view left out: the same image, faster
-        self._update_scene(r, physics, self._camera_id, self._scene_option)
-        return r.render()
-
-    # --- the sim-to-real image pipeline (image_pipeline="real_proxy") ---------------------------
-    def render_real_image(self, physics) -> np.ndarray:
-        """The "real" camera's REAL_IMAGE_SIZE^2 RGB image: the visual meshes, other
-        lighting and colours, a moved camera, pixel noise. Restores the model's colours and
-        lights (rendering never touches the physics)."""
-        model = physics.model.ptr
-        if self._real_renderer is None:
-            # the agent's renderer (one GL context: switching between two contexts on every
-            # observation cost ~1 s a frame with EGL on a software rasteriser)
-            if self._renderer is None:
-                self.render_agent_image(physics)
-            self._real_renderer = self._renderer
-            self._real_option = mujoco.MjvOption()
-            self._real_option.geomgroup[:] = 0
-            self._real_option.geomgroup[:3] = 1
-        top_id = int(self._top.element_id)
-        element_ids = np.asarray(self._elements.element_id)
-        saved = (model.light_diffuse.copy(), model.geom_rgba[top_id].copy(),
-                 model.geom_rgba[element_ids].copy())
-        try:
-            model.light_diffuse[:] = np.clip(saved[0] * np.array(REAL_LIGHT_GAIN), 0, 1)
-            model.geom_rgba[top_id] = REAL_TABLE_RGBA
-            model.geom_rgba[element_ids, :3] = REAL_STAIN_RGB
-            r = self._real_renderer
-            # the meshes instead of the collision geoms; no shadows (they cost 7 x the render)
-            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
-                r.scene.flags[flag] = 0
-            self._update_scene(r, physics, self._real_camera_id, self._real_option)
-            image = r.render().astype(np.float64)
-        finally:
-            model.light_diffuse[:] = saved[0]
-            model.geom_rgba[top_id] = saved[1]
-            model.geom_rgba[element_ids] = saved[2]
-        rng = getattr(self, "_camera_rng", None) or np.random.default_rng(0)
-        image += rng.normal(0.0, REAL_PIXEL_NOISE, image.shape)
-        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
-
-    def render_clean_image(self, physics) -> np.ndarray:
-        """The agent's 48x48 render of the current state without the stain."""
-        model = physics.model.ptr
-        element_ids = np.asarray(self._elements.element_id)
-        saved = model.geom_rgba[element_ids, 3].copy()
-        try:
-            model.geom_rgba[element_ids, 3] = 0.0
-            return self.render_agent_image(physics)
-        finally:
-            model.geom_rgba[element_ids, 3] = saved
-
-    def render_pipeline_image(self, physics) -> np.ndarray:
-        """The composite the agent sees with ``image_pipeline="real_proxy"``; the parts are in
-        ``last_pipeline`` (``real``, ``mask``, ``clean``, ``composite``)."""
-        real = self.render_real_image(physics)
-        mask = downsample_mask(segment_stain(real), IMAGE_SIZE)
-        clean = self.render_clean_image(physics)
-        composite = superimpose(clean, mask)
-        self.last_pipeline = {"real": real, "mask": mask, "clean": clean,
-                              "composite": composite}
-        return composite
-
-    def close_renderers(self) -> None:
-        renderer = getattr(self, "_renderer", None)
-        if renderer is not None:
-            renderer.close()
-        self._renderer = self._real_renderer = None
 
     def _extra_observables(self) -> dict:
         obs = joint_observables(self._arm) if self.joint_observations else {}
@@ -574,38 +464,6 @@ class SurfaceWiping(ControlledTask):
         obs.update(stain_xy=observable.Generic(stain),
                    stain_wiped=observable.Generic(lambda physics: self.wiped.astype(float)))
         return obs
-
-
-class _AgentImage(observable.Generic):
-    """The agent's IMAGE_SIZE^2 RGB observable, with its array spec."""
-
-    @property
-    def array_spec(self):
-        return specs.Array((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
-
-
-def segment_stain(image: np.ndarray) -> np.ndarray:
-    """Colour segmentation of the marker stain in an RGB uint8 image: a boolean mask of the
-    pixels whose blue is at least SEGMENT_MIN_BLUE and exceeds both red and green by
-    SEGMENT_MARGIN (in [0, 1] units)."""
-    rgb = image.astype(np.float64) / 255.0
-    blue = rgb[..., 2]
-    return (blue >= SEGMENT_MIN_BLUE) & (blue - np.maximum(rgb[..., 0], rgb[..., 1])
-                                         >= SEGMENT_MARGIN)
-
-
-def downsample_mask(mask: np.ndarray, size: int) -> np.ndarray:
-    """A square mask reduced to size x size by block majority (>= half of a block)."""
-    f = mask.shape[0] // size
-    blocks = mask[:size * f, :size * f].reshape(size, f, size, f)
-    return blocks.mean(axis=(1, 3)) >= 0.5
-
-
-def superimpose(clean: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """The clean render with STAIN_PIXEL painted where ``mask`` is set."""
-    out = clean.copy()
-    out[mask] = STAIN_PIXEL
-    return out
 
 
 def scripted_policy(env, press_depth: float = 0.015, stiffness_z: float = 200.0,

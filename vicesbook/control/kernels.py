@@ -47,13 +47,16 @@ def check_backend(backend: str) -> str:
     return backend
 
 
-def _njit(fn):
+def cached_njit(fn):
+    """``numba.njit`` with the on-disk cache (``__pycache__`` beside the source), no fastmath
+    (the kernels must equal the numpy reference) and the GIL released; the identity without
+    numba."""
     if numba is None:  # pragma: no cover
         return fn
     return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
 
 
-@_njit
+@cached_njit
 def _chol_factor(a, n, out):
     """MuJoCo's mju_cholFactor: lower factor L (row-major, in ``out``) with pivots floored."""
     for i in range(n):
@@ -74,7 +77,7 @@ def _chol_factor(a, n, out):
             out[i, j] = s * inv
 
 
-@_njit
+@cached_njit
 def _chol_solve(chol, n, b, x):
     """Solve L L^T x = b (MuJoCo's mju_cholSolve)."""
     for i in range(n):
@@ -89,7 +92,7 @@ def _chol_solve(chol, n, b, x):
         x[i] = s / chol[i, i]
 
 
-@_njit
+@cached_njit
 def _quat_mul(a, b, out):
     out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
     out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
@@ -97,7 +100,7 @@ def _quat_mul(a, b, out):
     out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
 
 
-@_njit
+@cached_njit
 def orientation_error(quat_goal, quat, out):
     """World-frame rotation vector of ``R_goal R^T``: mju_subQuat then mju_rotVecQuat."""
     neg = np.empty(4)
@@ -129,7 +132,7 @@ def orientation_error(quat_goal, quat, out):
     out[2] = lz + 2.0 * (x * ty - y * tx)
 
 
-@_njit
+@cached_njit
 def ee_impedance_torque(jac, lambda_inv, mass, bias, q, qdot, twist, ee_pos, ee_quat, pos_goal,
                         quat_goal, kp, kd, q0, posture_kp, posture_kd, posture_on, form,
                         jdot_qdot, jdot_on, limit, out):
@@ -237,7 +240,7 @@ def ee_impedance_torque(jac, lambda_inv, mass, bias, q, qdot, twist, ee_pos, ee_
 
 
 # --- the plan's schedules (vicesbook.control.interpolation, compiled) --------------------------
-@_njit
+@cached_njit
 def quat_from_rotvec(rotvec, out):
     """Unit quaternion (w x y z) of a rotation vector (``interpolation.quat_from_rotvec``)."""
     angle = math.sqrt(rotvec[0] * rotvec[0] + rotvec[1] * rotvec[1] + rotvec[2] * rotvec[2])
@@ -247,7 +250,7 @@ def quat_from_rotvec(rotvec, out):
     out[1], out[2], out[3] = scale * rotvec[0], scale * rotvec[1], scale * rotvec[2]
 
 
-@_njit
+@cached_njit
 def rotate_quat(rotvec_world, quat, out):
     """``exp([rotvec]x) R`` into ``out`` (``interpolation.rotate_quat``)."""
     rot = np.empty(4)
@@ -255,7 +258,7 @@ def rotate_quat(rotvec_world, quat, out):
     _quat_mul(rot, quat, out)
 
 
-@_njit
+@cached_njit
 def linear_rows(start, end, interpolate, out):
     """Rows ``start + (k / n) (end - start)``, k = 1..n (or ``end`` held: ``interpolate`` off)."""
     n = out.shape[0]
@@ -265,7 +268,7 @@ def linear_rows(start, end, interpolate, out):
             out[k, i] = start[i] + alpha * (end[i] - start[i]) if interpolate else end[i]
 
 
-@_njit
+@cached_njit
 def gain_rows(kp0, kp, zeta0, zeta, interpolate, out_kp, out_kd):
     """Stiffness rows and ``kd = 2 zeta sqrt(kp)`` rows from interpolated kp and zeta."""
     linear_rows(kp0, kp, interpolate, out_kp)
@@ -277,7 +280,7 @@ def gain_rows(kp0, kp, zeta0, zeta, interpolate, out_kp, out_kd):
             out_kd[k, i] = 2.0 * z * math.sqrt(out_kp[k, i])
 
 
-@_njit
+@cached_njit
 def slerp_rows(quat_start, quat_end, interpolate, out):
     """Rows ``exp((k / n) e) R_start`` with ``e = R_end (-) R_start`` (``slerp_schedule``), or
     ``quat_end`` held (``interpolate`` off)."""
@@ -339,7 +342,7 @@ if numba is not None:
     _contact_force = _extern("mj_contactForce", _P, _P, _I, _P)
 
 
-@_njit
+@cached_njit
 def control_period(
         mp, dp, n_sub, law, qpos, qvel, qfrc_bias, site_xpos, site_xmat, geom_xpos, geom_xmat,
         ctrl, c0, site, site_body, qs, ds, jdot_on, jac, minv_jt, mass, jdot, target, kp, kd, kv,
@@ -348,7 +351,7 @@ def control_period(
         out_ee, out_force, out_normal, out_gpos, out_gmat, out_ncon, st_j, st_m, st_lam, st_tw,
         st_q, st_qd, st_b, st_quat, st_jdq):
     """Substeps 0..n_sub-1 of one control period (``mj_step1`` of substep 0 already done
-    by the caller), as :class:`vicesbook.control.fused.CompiledPeriod` describes. ``law``: 0
+    by the caller), as :class:`vicesbook.control.period.CompiledPeriod` describes. ``law``: 0
     joint torque, 1 joint velocity, 2 joint impedance, 3 end-effector impedance."""
     nv = jac.shape[1]
     n = out_tau.shape[1]

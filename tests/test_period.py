@@ -1,4 +1,4 @@
-"""The compiled control period (vicesbook.control.fused) against the reference loop.
+"""The compiled control period (vicesbook.control.period) against the reference loop.
 
 The reference is the Python loop of ``ArmController.substep`` with the numpy laws
 (``backend="numpy"``). Contacts amplify round-off (a 1e-15 difference in a torque can change an
@@ -18,11 +18,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from vicesbook.control import ACTION_SPACES, free_space_controller, fused
+from vicesbook.control import ACTION_SPACES, free_space_controller
+from vicesbook.control import period as compiled_period
 from vicesbook.tasks import make
 from vicesbook.tasks.wiping import scripted_policy
 
-pytestmark = pytest.mark.skipif(not fused.AVAILABLE, reason="needs numba")
+pytestmark = pytest.mark.skipif(not compiled_period.AVAILABLE, reason="needs numba")
 TOL = 1e-9
 
 
@@ -63,7 +64,7 @@ def test_the_raw_memory_layout_agrees_with_the_bindings_in_contact():
     seen = 0
     for _ in range(15):
         env.step(press)
-        layout = fused.DataLayout(data)  # checks ncon, the contact array and mjContact
+        layout = compiled_period.DataLayout(data)  # checks ncon, the contact array and mjContact
         seen = max(seen, data.ncon)
         assert layout.read(data, layout.ncon, __import__("ctypes").c_int) == data.ncon
     assert seen >= 2  # the pad pressed on the table
@@ -119,7 +120,7 @@ def test_a_compiled_control_step_scores_as_the_reference(task, options, space):
         t_ref, t_fast = ref.step(a), fast.step(a)
         pair.step(a)
         r, f = ref.task, fast.task
-        in_contact += r.step_contact_substeps > 0
+        in_contact += r.step_meters.contact_substeps > 0
         pair_parted += _parted(pair, ref)
         if _parted(fast, ref):
             skipped += 1  # the contact solution parted from the reference within this step
@@ -133,10 +134,10 @@ def test_a_compiled_control_step_scores_as_the_reference(task, options, space):
         assert f.last_reward_terms.keys() == r.last_reward_terms.keys()
         for key, value in r.last_reward_terms.items():
             assert f.last_reward_terms[key] == pytest.approx(value, rel=TOL, abs=TOL), key
-        for name in ("step_force_max", "step_force_excess", "step_force_over",
-                     "step_contact_substeps"):
-            assert getattr(f, name) == pytest.approx(getattr(r, name), rel=TOL, abs=TOL), name
-        np.testing.assert_allclose(f.substep_ee_pos, r.substep_ee_pos, atol=TOL)
+        for name in ("force_max", "force_excess", "force_over", "contact_substeps"):
+            assert getattr(f.step_meters, name) == pytest.approx(
+                getattr(r.step_meters, name), rel=TOL, abs=TOL), name
+        np.testing.assert_allclose(f.step_meters.ee_pos, r.step_meters.ee_pos, atol=TOL)
         np.testing.assert_allclose(f.meters.forces[-25:], r.meters.forces[-25:], rtol=TOL,
                                    atol=TOL)
         for name in ("energy", "energy_above_gravity", "force_sum", "force_max",
@@ -241,7 +242,7 @@ def test_an_observable_read_within_the_step_runs_the_reference_loop():
 
 def test_per_substep_code_the_kernel_does_not_know_runs_the_reference_loop():
     from vicesbook.control.action_spaces import Vices
-    from vicesbook.tasks.base import ContactForceMeter
+    from vicesbook.tasks.meters import ContactForceMeter
 
     class Scaled(Vices):
         def torque(self, k, state):
@@ -308,12 +309,12 @@ def test_a_fresh_process_loads_the_control_period_from_numbas_cache():
     cache load, not seconds of compilation). The first process compiles it if no test has."""
     import subprocess
     import sys
-    code = ("import numpy as np\nfrom vicesbook.control import compiled\n"
+    code = ("import numpy as np\nfrom vicesbook.control import kernels\n"
             "from vicesbook.tasks import make\n"
             "env = make('door', 'panda', 'vices', seed=0)\nenv.reset()\n"
             "env.step(np.zeros(env.action_spec().shape))\n"
             "assert env.uses_compiled_period\n"
-            "s = compiled.control_period.stats\n"
+            "s = kernels.control_period.stats\n"
             "print(sum(s.cache_hits.values()), sum(s.cache_misses.values()))\n")
     counts = []
     for _ in range(2):

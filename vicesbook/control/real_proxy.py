@@ -16,18 +16,23 @@ dynamics model (Franka's) is not the robot itself. The proxy reproduces that spl
 * the torque computed at substep k is **applied at substep k + 2** (4 ms latency; a delay
   buffer filled with the gravity torque of the start state at each reset), plus Gaussian torque
   noise (0.2 N m on joints 1-4, 0.05 N m on joints 5-7);
-* :meth:`RealProxyController.stop` (the task's **safety stop**, when the contact force exceeds
-  the 40 N payload) replaces the impedance law by a brake: gravity compensation and joint
-  damping of 10 N m s/rad; the episode ends at the end of that control step.
+* the **safety stop** (:meth:`RealProxyController.safety_check`, which the task calls with the
+  contact force of every substep): when the force averaged over the last
+  ``safety_stop_window`` (one 2 ms sample by default) exceeds ``safety_stop_force`` (the 40 N
+  payload), :meth:`~RealProxyController.stop` replaces the impedance law by a brake: gravity
+  compensation and joint damping of 10 N m s/rad; the task ends the episode at the end of that
+  control step.
 
-Only ``panda_real`` builds this controller (``ControlledTask.after_compile`` picks it when the
-arm's spec has a ``real_proxy``); the simulated arms run :class:`~vicesbook.control.loop.
-ArmController` unchanged. The noise is seeded per episode from the task's random state
-(:meth:`reseed`), so an episode is reproducible from its seed.
+Only ``panda_real`` builds this controller (:func:`~vicesbook.control.loop.build_controller`
+picks it when the arm's spec has a ``real_proxy``); the simulated arms run
+:class:`~vicesbook.control.loop.ArmController` unchanged. The noise is seeded per episode from
+the task's random state (:meth:`~RealProxyController.begin_episode`), so an episode is
+reproducible from its seed.
 """
 
 from __future__ import annotations
 
+import collections
 import copy
 from typing import Callable
 
@@ -55,7 +60,10 @@ class RealProxyController(ArmController):
     """:class:`ArmController` for ``panda_real`` (see the module docstring). Same API; in
     addition ``last_commanded_torque`` (the law's output this substep, before the delay, the
     noise and the motors' clip), ``stopped`` and :meth:`stop`. Set ``torque_noise_std``,
-    ``encoder_noise_std`` or ``velocity_noise_std`` to 0 on an instance to switch a noise off."""
+    ``encoder_noise_std`` or ``velocity_noise_std`` to 0 on an instance to switch a noise off.
+    ``safety_stop_window`` (s) may be changed on an instance too (a stop-rule study)."""
+
+    has_safety_stop = True
 
     def __init__(self, physics, arm, action_space, n_substeps: int = N_SUBSTEPS, profile=None,
                  backend: str | None = None, **options) -> None:
@@ -84,6 +92,9 @@ class RealProxyController(ArmController):
         self._rng = np.random.default_rng(proxy.mass_seed)
         self._delay = np.zeros((self.latency_substeps, len(dofs)))
         self.stopped = False
+        self.safety_stop_force = float(proxy.safety_stop_force)  # N
+        self.safety_stop_window = float(proxy.safety_stop_window)  # s
+        self._stop_forces = collections.deque()
         super().__init__(physics, arm, action_space, n_substeps, profile=profile,
                          backend=backend, **options)
         self.last_commanded_torque = np.zeros(len(dofs))
@@ -125,8 +136,15 @@ class RealProxyController(ArmController):
         """Seed the encoder and torque noise (the task does it at each episode start)."""
         self._rng = np.random.default_rng(seed)
 
+    def begin_episode(self, random_state) -> None:
+        """Seed this episode's encoder and torque noise from the task's ``random_state``, then
+        :meth:`reset`."""
+        self.reseed(int(random_state.randint(2**31)))
+        self.reset()
+
     def reset(self) -> None:
         self.stopped = False
+        self._stop_forces.clear()
         state = self.read_state()
         self.space.reset(state)
         # the torque "in flight" at the start: the (nominal) gravity torque of the start state
@@ -135,6 +153,19 @@ class RealProxyController(ArmController):
     def stop(self) -> None:
         """The safety stop: brake (gravity compensation + joint damping) from now on."""
         self.stopped = True
+
+    def safety_check(self, force: float) -> bool:
+        """Log one substep's contact force F (N); stop (and return True) when F averaged over the
+        last ``safety_stop_window`` exceeds ``safety_stop_force`` (one sample: F itself)."""
+        n = max(1, int(round(self.safety_stop_window / self._model.opt.timestep)))
+        window = self._stop_forces
+        if window.maxlen != n:
+            window = self._stop_forces = collections.deque(window, maxlen=n)
+        window.append(force)
+        if sum(window) / n > self.safety_stop_force:
+            self.stop()
+            return True
+        return False
 
     # --- the 500 Hz loop ------------------------------------------------------------------------
     def substep(self, k: int, plan: Callable[[RobotState], None] | None = None) -> RobotState:

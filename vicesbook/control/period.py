@@ -9,12 +9,12 @@ the physics. :class:`CompiledPeriod` runs the same period with one Python call:
 1. ``mj_step1`` and the reference state read of substep 0, from Python, so that the action
    space's ``plan`` (numpy: decoding, slerp schedules) sees the same :class:`RobotState`;
 2. one numba kernel for substeps 0..n-1
-   (:func:`vicesbook.control.compiled.control_period`, cached on disk), which calls
+   (:func:`vicesbook.control.kernels.control_period`, cached on disk), which calls
    ``libmujoco`` directly by symbol name (``mj_step1``, ``mj_jacSite``, ``mj_solveM``,
    ``mj_fullM``, ``mju_mat2Quat``, ``mj_jacDot``, ``mj_step2``, ``mj_contactForce``) on the
    model's and data's addresses, computes the law of every action space (the joint laws of
    :mod:`vicesbook.control.joint`, the end-effector law of
-   :func:`vicesbook.control.compiled.ee_impedance_torque`) and records, per substep, what
+   :func:`vicesbook.control.kernels.ee_impedance_torque`) and records, per substep, what
    the task's meters need: the torque, ``sum |tau|`` and ``sum |tau - h|``, the tool position,
    contact forces between geom sets (sum of magnitudes, as
    :meth:`vicesbook.tasks.base.ContactForceMeter.measure`, and the normal components) and the
@@ -26,7 +26,7 @@ installed version, laid out with ctypes, and are checked against the bindings (`
 and the ``mjContact`` field views) when a period is built; every period also checks its contact
 count against ``MjData.ncon``.
 
-Tests (``tests/test_fused.py``) compare this path with the reference loop on every action space,
+Tests (``tests/test_period.py``) compare this path with the reference loop on every action space,
 both profiles and both robots, and the tasks' meters on contact-rich episodes, to 1e-9.
 ``backend="numpy"`` (an action-space option) keeps the reference loop with the numpy laws.
 """
@@ -38,9 +38,9 @@ import ctypes
 import mujoco
 import numpy as np
 
-from vicesbook.control import compiled
+from vicesbook.control import kernels
 
-AVAILABLE = compiled.AVAILABLE
+AVAILABLE = kernels.AVAILABLE
 
 
 # --- raw memory layout of mjData and mjContact, from MuJoCo's introspection --------------------
@@ -142,32 +142,6 @@ def _view(address: int, ctype, count: int) -> np.ndarray:
     return np.ctypeslib.as_array((ctype * count).from_address(address))
 
 
-def has_compiled_law(space) -> bool:
-    """Whether the kernel computes ``space``'s torque: one of the eight spaces, its ``torque``
-    not redefined by a subclass."""
-    from vicesbook.control import action_spaces as a
-    for base in (a.EEImpedance, a.JointPosition, a.JointVelocity, a.JointTorque):
-        if isinstance(space, base):
-            return type(space).torque is base.torque
-    return False
-
-
-def law_arguments(space) -> tuple:
-    """``(law, target, kp, kd, kv, pos, quat)``: the kernel's view of an action space's current
-    per-substep schedules (set by its last ``plan``; unused entries are empty arrays)."""
-    from vicesbook.control import action_spaces as a
-    empty2, empty1 = np.zeros((space.n_substeps, 1)), np.zeros(1)
-    if isinstance(space, a.EEImpedance):
-        return 3, empty2, space._kp, space._kd, empty1, space._pos, space._quat
-    if isinstance(space, a.JointPosition):
-        return 2, space._q, space._kp, space._kd, empty1, empty2, empty2
-    if isinstance(space, a.JointVelocity):
-        return 1, space._qdot, empty2, empty2, space.kv, empty2, empty2
-    if isinstance(space, a.JointTorque):
-        return 0, space._tau, empty2, empty2, empty1, empty2, empty2
-    raise ValueError(f"no compiled law for action space {space.name!r}; use backend='numpy'")
-
-
 class PeriodRecord:
     """What one compiled period measured, per substep ``k`` (arrays reused between periods).
 
@@ -209,16 +183,15 @@ class CompiledPeriod:
     def __init__(self, controller, meters=(), record_geoms=(),
                  contact_torque_lever: float = 0.05, dt: float | None = None) -> None:
         self._lever = float(contact_torque_lever)
-        self._dt = float(controller._model.opt.timestep if dt is None else dt)
+        self._dt = float(controller.model.opt.timestep if dt is None else dt)
         check_layout()
         if not AVAILABLE:
             raise ValueError("the compiled period needs numba (pip install numba)")
         self.controller = c = controller
-        m, d = c._model, c._data
+        m, d = c.model, c.data
         self.layout = DataLayout(d)
         r = c.reader
         nv, n = m.nv, r.dofs.stop - r.dofs.start
-        self._n = n
         self._scratch = (np.zeros((6, nv)), np.zeros((6, nv)), np.zeros((nv, nv)),
                          np.zeros((6, nv)))
         self._state = (np.zeros((6, n)), np.zeros((n, n)), np.zeros((6, 6)), np.zeros(6),
@@ -244,34 +217,31 @@ class CompiledPeriod:
         """``mj_step1``, ``plan(state)`` on the reference state read, then the n substeps.
         Returns the (reused) record; ``controller.last_torque`` is the last substep's torque."""
         c = self.controller
-        m, d, r, sp = c._model, c._data, c.reader, c.space
+        m, d, r = c.model, c.data, c.reader
         mujoco.mj_step1(m, d)
         plan(r.read(d))
-        law, target, kp, kd, kv, pos, quat = law_arguments(sp)
+        law = c.space.kernel_arguments()
         rec, lay = self.record, self.layout
-        ee = (sp._posture_q0, sp._posture_kp, sp._posture_kd, sp.posture is not None,
-              sp._form_code) if law == 3 else (np.zeros(self._n), 0.0, 0.0, False, 0)
         jdot_on = bool(c.profile.jdot)
-        compiled.control_period(
-            m._address, d._address, c.n_substeps, law, d.qpos, d.qvel, d.qfrc_bias, d.site_xpos,
-            d.site_xmat, d.geom_xpos, d.geom_xmat, d.ctrl, c._ctrl.start, r._site, r._site_body,
-            r._qpos.start, r.dofs.start, jdot_on, *self._scratch, target, kp, kd, kv, pos, quat,
-            *ee, r._torque_limit, float(m.opt.timestep), self._ncon, self._contact_ptr,
+        kernels.control_period(
+            m._address, d._address, c.n_substeps, law.law, d.qpos, d.qvel, d.qfrc_bias,
+            d.site_xpos, d.site_xmat, d.geom_xpos, d.geom_xmat, d.ctrl, c.ctrl_slice.start,
+            r.site_id, r.site_body, r.qpos.start, r.dofs.start, jdot_on, *self._scratch,
+            *law[1:], r.torque_limit, float(m.opt.timestep), self._ncon, self._contact_ptr,
             self._arena_addr, self._arena, lay.contact_size // 4, lay.geom1 // 4, lay.geom2 // 4,
             self._masks, self._lever, self._record_geoms, rec.torque, rec.energy, rec.ee_pos,
             rec.force, rec.normal, rec.geom_pos, rec.geom_mat, rec.ncon, *self._state)
         if rec.ncon[0] != d.ncon:
             raise RuntimeError(f"the compiled period read {rec.ncon[0]} contacts (-1: outside the "
                                f"arena), MuJoCo reports {d.ncon}: mjData layout mismatch")
-        c.last_torque = rec.torque[-1].copy()
-        c._last_state, c._last_period = None, self
+        c.finish_period(self)
         return rec
 
     def has_headroom(self) -> bool:
         """Whether MuJoCo's arena has stayed under half full so far (``maxuse_arena``). MuJoCo's
         C errors (an arena overflow) cannot be raised through the kernel's direct calls: they end
         the process. Beyond half, control steps use the reference loop, where they raise."""
-        d = self.controller._data
+        d = self.controller.data
         return d.maxuse_arena <= 0.5 * self._arena.size * 4
 
     def __reduce__(self):
@@ -285,5 +255,5 @@ class CompiledPeriod:
         return RobotState(q=q, qdot=qd, mass_matrix=mass, bias=b,
                           ee_pos_world=self.record.ee_pos[-1].copy(), ee_quat_world=quat,
                           jac_world=j, ee_twist_world=tw, lambda_inv=lam,
-                          torque_limit=self.controller.reader._torque_limit,
+                          torque_limit=self.controller.reader.torque_limit,
                           jdot_qdot=jdq if self.controller.profile.jdot else None)

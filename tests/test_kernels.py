@@ -5,12 +5,12 @@ terms, saturated or not; and whole episodes of every action space identical on b
 import numpy as np
 import pytest
 
-from vicesbook.control import StateReader, compiled, free_space_controller
+from vicesbook.control import StateReader, free_space_controller, kernels
 from vicesbook.control.interpolation import rotate_quat
 from vicesbook.control.operational import Posture, ee_impedance, orientation_error
 from vicesbook.control.profile import PROFILES
 
-pytestmark = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 
 
 def test_orientation_error_equals_mujocos():
@@ -20,9 +20,9 @@ def test_orientation_error_equals_mujocos():
         q = rng.standard_normal(4)
         q /= np.linalg.norm(q)
         goal = rotate_quat(rng.uniform(-3, 3, 3), q)  # up to and beyond pi: the wrap-around
-        compiled.orientation_error(goal, q, out)
+        kernels.orientation_error(goal, q, out)
         np.testing.assert_allclose(out, orientation_error(goal, q), atol=1e-12)
-    compiled.orientation_error(q, q, out)
+    kernels.orientation_error(q, q, out)
     np.testing.assert_allclose(out, 0.0, atol=1e-15)
 
 
@@ -45,11 +45,11 @@ def test_kernel_equals_the_reference_law(rig, form, posture_on, jdot):
         kd = 2 * np.sqrt(kp) * rng.uniform(0.0, 2.0, 6)
         posture = Posture(q0=s.q + rng.uniform(-0.3, 0.3, 7)) if posture_on else None
         ref = ee_impedance(s, pos_goal, quat_goal, kp, kd, posture, form, jdot)
-        compiled.ee_impedance_torque(
+        kernels.ee_impedance_torque(
             s.jac_world, s.lambda_inv, s.mass_matrix, s.bias, s.q, s.qdot, s.ee_twist_world,
             s.ee_pos_world, s.ee_quat_world, pos_goal, quat_goal, kp, kd,
             posture.q0 if posture else s.q, posture.kp if posture else 0.0,
-            posture.kd if posture else 0.0, posture_on, compiled.FORM_CODES[form],
+            posture.kd if posture else 0.0, posture_on, kernels.FORM_CODES[form],
             s.jdot_qdot, jdot, s.torque_limit, out)
         np.testing.assert_allclose(out, ref, rtol=0, atol=1e-9)
         saturated += int(np.any(np.abs(ref) >= s.torque_limit - 1e-12))
