@@ -165,3 +165,36 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     if trace:
         return pd.DataFrame(rows), pd.DataFrame(steps)
     return pd.DataFrame(rows)
+
+
+def add_arguments(sub) -> None:
+    """The ``evaluate`` command's parser (``python -m vicesbook evaluate``)."""
+    from vicesbook.cli_args import _non_negative, _positive, add_command
+    from vicesbook.robots.specs import ARMS, PROXY_ARMS
+    from vicesbook.tasks.settings import PRESETS_NAMES
+
+    e = add_command(sub, "evaluate", "evaluate a checkpoint on any robot")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--robot", default=None, choices=list(ARMS) + list(PROXY_ARMS),
+                   help="default: the robot it was trained on (panda_real: the sim-to-real "
+                        "proxy)")
+    e.add_argument("--episodes", type=_positive, default=20)
+    e.add_argument("--seed", type=_non_negative, default=10_000,
+                   help="seed of the first episode (then +1 per episode)")
+    e.add_argument("--video", default=None, help="write the first episode as mp4")
+    e.add_argument("--csv", default=None, help="write per-episode results")
+    e.add_argument("--settings", choices=PRESETS_NAMES, default=None,
+                   help="evaluate under these task settings (default: the checkpoint's)")
+
+
+def main(args) -> int:
+    """Run the ``evaluate`` command: a summary of the episodes on stdout; returns the exit
+    status."""
+    table = evaluate(args.checkpoint, args.robot, args.episodes, args.seed, args.video,
+                     task_options=({"settings": args.settings} if args.settings else None))
+    cols = [c for c in ("success", "return", "energy", "force_mean_contact", "force_max",
+                        "joint_limit_hits") if c in table]
+    print(table[cols].describe().loc[["mean", "std", "min", "max"]].to_string())
+    if args.csv:
+        table.to_csv(args.csv, index=False)
+    return 0

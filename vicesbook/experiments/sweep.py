@@ -186,3 +186,43 @@ def sweep_from_args(args) -> pd.DataFrame:
     summary = sweep(Grid(**values), backend, parallel, ray_address, out_dir=out_dir)
     print(summary[["task", "action_space", "robot", "seed", "status"]].to_string(index=False))
     return summary
+
+
+def add_arguments(sub) -> None:
+    """The ``sweep`` command's parser (``python -m vicesbook sweep``)."""
+    from vicesbook.cli_args import _non_negative, _positive, add_command
+    from vicesbook.control.action_spaces import ACTION_SPACES
+    from vicesbook.control.profile import PROFILES
+    from vicesbook.robots.specs import ARMS
+    from vicesbook.tasks import TASKS
+
+    s = add_command(sub, "sweep", "run a grid of trainings; skips finished runs")
+    s.add_argument("--config", default=None, help="JSON file with the grid (keys as below)")
+    s.add_argument("--tasks", nargs="+", default=None, choices=list(TASKS), help="required")
+    s.add_argument("--action-spaces", nargs="+", default=None, choices=list(ACTION_SPACES),
+                   help="default: vices")
+    s.add_argument("--robots", nargs="+", default=None, choices=list(ARMS),
+                   help="default: panda")
+    s.add_argument("--seeds", nargs="+", type=_non_negative, default=None, help="default: 0")
+    s.add_argument("--steps", type=_positive, default=None, help="default: 1000000")
+    s.add_argument("--name", default=None, help="sweep name: <out>/<name>.csv")
+    s.add_argument("--runs-dir", default=None, help="where the runs go (default data/runs)")
+    s.add_argument("--out", default=None, help="where the tables go (default data/sweeps)")
+    s.add_argument("--backend", choices=["local", "ray"], default="local")
+    s.add_argument("--parallel", type=_positive, default=None,
+                   help="runs at once (local backend)")
+    s.add_argument("--workers", type=_non_negative, default=None,
+                   help="env worker processes per run")
+    s.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    s.add_argument("--profile", choices=list(PROFILES), default=None,
+                   help="controller profile of every run (default paper)")
+
+
+def main(args) -> int:
+    """Run the ``sweep`` command; exit status 1 when a run failed (each is named on stderr)."""
+    summary = sweep_from_args(args)
+    failed = int((summary["status"] == "failed").sum())
+    if failed:
+        print(f"error: {failed} of {len(summary)} runs failed (see above)", file=sys.stderr)
+        return 1
+    return 0

@@ -260,3 +260,56 @@ def branch(source: str | Path, out: str | Path, task_options: dict | None = None
                               "code_version": ckpt.get("code_version")}}
     atomic_torch_save(ckpt, target)
     return target
+
+
+def add_arguments(sub) -> None:
+    """The ``train`` command's parser (``python -m vicesbook train``)."""
+    from vicesbook.cli_args import _json, _non_negative, _positive, add_command
+    from vicesbook.control.action_spaces import ACTION_SPACES
+    from vicesbook.control.profile import PROFILES as CONTROLLER_PROFILES
+    from vicesbook.rl.toy import TOYS
+    from vicesbook.robots.specs import ARMS
+    from vicesbook.tasks import TASKS
+    from vicesbook.tasks.settings import PRESETS_NAMES
+
+    t = add_command(sub, "train", "train PPO on one task x robot x action space")
+    t.add_argument("--task", required=True, choices=list(TASKS) + list(TOYS),
+                   help="one of the paper's three tasks (toy tasks: for tests)")
+    t.add_argument("--robot", default="panda", choices=list(ARMS), help="arm to train on")
+    t.add_argument("--action-space", default="vices", choices=list(ACTION_SPACES),
+                   help="one of the eight")
+    t.add_argument("--seed", type=_non_negative, default=0, help="seeds everything random")
+    t.add_argument("--steps", type=_positive, default=1_000_000, help="total env steps")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out")
+    t.add_argument("--extend", action="store_true",
+                   help="with --resume: change the run's total to --steps (without it a "
+                        "different total is refused)")
+    t.add_argument("--workers", type=_non_negative, default=None,
+                   help="worker processes (0: in-process; default: one process per core, "
+                        "the learner's included)")
+    t.add_argument("--task-options", type=_json, default={},
+                   help='JSON object of task options, e.g. \'{"observation": "lowdim"}\'')
+    t.add_argument("--ppo", type=_json, default={}, help="JSON object of PPOConfig overrides")
+    t.add_argument("--profile", choices=list(CONTROLLER_PROFILES), default="paper",
+                   help="controller profile")
+    t.add_argument("--settings", choices=PRESETS_NAMES, default=None,
+                   help="task settings preset (default paper_text; lineage: the authors' task "
+                        "code; see vicesbook.tasks.settings)")
+
+
+def main(args) -> int:
+    """Run the ``train`` command; returns the exit status."""
+    options = dict(args.task_options)
+    if args.settings is not None:
+        if options.get("settings", args.settings) != args.settings:
+            raise ValueError(f"--settings {args.settings} contradicts --task-options "
+                             f"settings={options['settings']!r}")
+        options["settings"] = args.settings
+    table = train(args.task, args.robot, args.action_space, args.seed, args.steps, args.out,
+                  resume=args.resume, workers=args.workers, task_options=options,
+                  ppo_options=args.ppo, profile=args.profile, extend=args.extend)
+    last = table.iloc[-1]
+    print(f"trained {int(last['env_steps'])} steps: return {last['episode/return']:.2f}, "
+          f"success {last['episode/success']:.3f}; table: {args.out}/metrics.csv")
+    return 0
