@@ -3,11 +3,21 @@
     python -m vicesbook sweep --tasks door --action-spaces vices ee_medium --seeds 0 1 2 \\
         --steps 1000000 --name door_grid [--backend ray --ray-address auto]
 
-Each run lives in ``runs_dir/<task>/<action_space>/<robot>/seed<k>`` (see
-:mod:`vicesbook.experiments.train`). A run with ``done.json`` is skipped; an unfinished one is
+Layout, under the data root (:func:`vicesbook.paths.data_root`: ``--data DIR``,
+``VICESBOOK_DATA``, else the checkout's ``data/``), nested as the campaign's runs are
+(``<phase>/<task>/<action_space>/s<seed>``, with the sweep's name for the phase and a robot
+level, since a sweep trains on several arms)::
+
+    <data root>/sweeps/<name>.csv                     one row per run: status, final metrics,
+                                                      code version
+    <data root>/sweeps/<name>_curves.csv              every iteration of every run, tidy
+    <data root>/sweeps/<name>/<task>/<action_space>/<robot>/s<seed>/
+                                                      one run (see vicesbook.experiments.train)
+
+``runs_dir`` (``--runs-dir``) moves the runs: ``<runs_dir>/<task>/<action_space>/<robot>/s<seed>``
+(default ``<data root>/sweeps/<name>``); ``out_dir`` (``--out``) moves the two tables. Both are
+resolved when the sweep starts. A run with ``done.json`` is skipped; an unfinished one is
 resumed; a failing one is reported (status ``failed`` and its error) without stopping the others.
-The results land in ``data/sweeps/<name>.csv`` (one row per run: status, final metrics, code
-version) and ``data/sweeps/<name>_curves.csv`` (every iteration of every run, tidy).
 
 Backends: ``local`` runs each training as its own ``python -m vicesbook train`` process,
 ``parallel`` at a time; ``ray`` sends the same function to a Ray cluster (``ray_address=None``
@@ -16,6 +26,7 @@ starts a local Ray instance), no code change.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import subprocess
@@ -28,8 +39,8 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from vicesbook.experiments.provenance import code_version
+from vicesbook.paths import data_root
 
-ROOT = Path(__file__).resolve().parents[2]
 FINAL_WINDOW = 5  # iterations averaged for a run's final metrics
 GRID_KEYS = ("tasks", "action_spaces", "robots", "seeds", "steps", "name", "runs_dir",
              "backend", "parallel", "workers", "ray_address", "task_options", "ppo", "profile",
@@ -46,7 +57,7 @@ class Grid:
     seeds: list[int] = field(default_factory=lambda: [0])
     steps: int = 1_000_000
     name: str = "sweep"
-    runs_dir: str = str(ROOT / "data" / "runs")
+    runs_dir: str | None = None  # None: <data root>/sweeps/<name>, resolved by sweep()
     task_options: dict = field(default_factory=dict)
     ppo: dict = field(default_factory=dict)
     workers: int | None = None
@@ -57,9 +68,18 @@ class Grid:
                 for t, a, r, s in itertools.product(self.tasks, self.action_spaces, self.robots,
                                                     self.seeds)]
 
+    def runs_root(self) -> Path:
+        """``runs_dir``, or ``<data root>/sweeps/<name>`` when it is None."""
+        return Path(self.runs_dir) if self.runs_dir else sweeps_dir() / self.name
+
     def run_dir(self, run: dict) -> Path:
-        return (Path(self.runs_dir) / run["task"] / run["action_space"] / run["robot"]
-                / f"seed{run['seed']}")
+        return (self.runs_root() / run["task"] / run["action_space"] / run["robot"]
+                / f"s{run['seed']}")
+
+
+def sweeps_dir() -> Path:
+    """``<data root>/sweeps``: the sweeps' tables, and their runs by default."""
+    return data_root() / "sweeps"
 
 
 def run_one(grid: Grid, run: dict) -> dict:
@@ -120,12 +140,14 @@ def import_ray():
 def sweep(grid: Grid, backend: str = "local", parallel: int | None = None,
           ray_address: str | None = None, out_dir: str | Path | None = None,
           show_progress: bool = True) -> pd.DataFrame:
-    """Run the grid; returns the summary table (also written under ``data/sweeps``)."""
+    """Run the grid; returns the summary table (also written to ``out_dir``, default
+    ``<data root>/sweeps``, as ``<name>.csv``)."""
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose one of local, ray")
     from vicesbook.experiments.rundir import ensure_writable
-    out_dir = ensure_writable(Path(out_dir) if out_dir else ROOT / "data" / "sweeps")
-    ensure_writable(grid.runs_dir)
+    out_dir = ensure_writable(Path(out_dir) if out_dir else sweeps_dir())
+    # the runs' folder is fixed once, here, at call time: every run of every backend gets it
+    grid = dataclasses.replace(grid, runs_dir=str(ensure_writable(grid.runs_root())))
     runs = grid.runs()
     bar = tqdm(total=len(runs), unit="run", desc=f"sweep {grid.name}", disable=not show_progress)
     results: list[dict] = []
@@ -206,8 +228,11 @@ def add_arguments(sub) -> None:
     s.add_argument("--seeds", nargs="+", type=_non_negative, default=None, help="default: 0")
     s.add_argument("--steps", type=_positive, default=None, help="default: 1000000")
     s.add_argument("--name", default=None, help="sweep name: <out>/<name>.csv")
-    s.add_argument("--runs-dir", default=None, help="where the runs go (default data/runs)")
-    s.add_argument("--out", default=None, help="where the tables go (default data/sweeps)")
+    s.add_argument("--runs-dir", default=None,
+                   help="where the runs go, as <dir>/<task>/<action_space>/<robot>/s<seed> "
+                        "(default <data root>/sweeps/<name>)")
+    s.add_argument("--out", default=None,
+                   help="where the tables go (default <data root>/sweeps)")
     s.add_argument("--backend", choices=["local", "ray"], default="local")
     s.add_argument("--parallel", type=_positive, default=None,
                    help="runs at once (local backend)")
