@@ -25,7 +25,7 @@ test: $(STAMP)
 	VICESBOOK_QUICK=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15
 
 run: $(STAMP)
-	$(PY) -m vicesbook.experiments.main_job $(RUN_ARGS)
+	$(PY) -m vicesbook.experiments.render_notebooks $(RUN_ARGS)
 
 bench: $(STAMP)
 	$(PY) tests/benchmarks/bench_action_spaces.py

@@ -7,7 +7,7 @@ import re
 import nbformat
 from nbconvert import HTMLExporter
 
-from vicesbook.experiments.main_job import local_mathjax
+from vicesbook.experiments.render_notebooks import local_mathjax
 
 
 def test_exported_html_loads_a_local_mathjax(tmp_path):
@@ -24,7 +24,7 @@ def test_the_main_job_shows_each_notebooks_progress_and_the_live_bar(tmp_path, c
                                                                      monkeypatch):
     """Each notebook gets a bar of its code cells; a tqdm bar that a cell draws shows in it;
     the HTML and the timings the next run quotes are written; the mode reaches the kernel."""
-    from vicesbook.experiments.main_job import run_notebooks
+    from vicesbook.experiments.render_notebooks import run_notebooks
 
     for key in ("VICESBOOK_MODE", "VICESBOOK_QUICK"):  # run_notebooks sets them: restore after
         monkeypatch.setenv(key, os.environ.get(key, ""))

@@ -16,8 +16,8 @@ NOTEBOOK_MODES = ("quick", "default", "full")
 
 def notebook_mode() -> str:
     """The notebooks' budget: ``VICESBOOK_MODE`` (quick | default | full; see
-    :mod:`vicesbook.experiments.main_job`), else ``quick`` where ``VICESBOOK_QUICK=1`` (CI's
-    nbval run), else ``default``."""
+    :mod:`vicesbook.experiments.render_notebooks`), else ``quick`` where ``VICESBOOK_QUICK=1``
+    (CI's nbval run), else ``default``."""
     mode = os.environ.get("VICESBOOK_MODE", "").strip().lower()
     if not mode:
         return "quick" if os.environ.get("VICESBOOK_QUICK", "0") == "1" else "default"

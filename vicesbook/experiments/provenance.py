@@ -26,10 +26,17 @@ def code_version() -> str:
     """``git`` commit of the vicesbook checkout (``+dirty`` with uncommitted changes outside
     ``data/``), or the package version when not run from a git checkout. A copy of the code
     shipped without its git history (a Ray worker node's, :mod:`vicesbook.experiments.cluster`)
-    gets the driver's version through ``VICESBOOK_CODE_VERSION``."""
+    gets the driver's version through ``VICESBOOK_CODE_VERSION``. An installed package that
+    happens to lie inside some other git repository (a virtual environment in a project folder)
+    gets the package version, not that repository's commit."""
     if os.environ.get("VICESBOOK_CODE_VERSION"):
         return os.environ["VICESBOOK_CODE_VERSION"]
+    installed = f"vicesbook-{vicesbook.__version__}"
     try:
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=_ROOT,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        if Path(top).resolve() != _ROOT:
+            return installed
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=_ROOT,
                                 capture_output=True, text=True, check=True).stdout.strip()
         # results under data/ change while runs write them: only code makes a version dirty
@@ -38,7 +45,7 @@ def code_version() -> str:
                                text=True, check=True).stdout.strip()
         return commit + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        return f"vicesbook-{vicesbook.__version__}"
+        return installed
 
 
 def software() -> dict[str, str]:

@@ -1,8 +1,11 @@
-"""The main job: execute the notebook series headless and write it as HTML with outputs.
+"""Render the notebooks: execute the notebook series headless and write it as HTML with its
+outputs. This is the README's *main job* (``make run``).
 
-    python -m vicesbook.experiments.main_job [--out out/notebooks] [--quick | --full]
+    python -m vicesbook.experiments.render_notebooks [--out out/notebooks] [--quick | --full]
 
-Each ``notebooks/NN_*.ipynb`` runs top to bottom in a fresh kernel (MUJOCO_GL=egl); the executed
+The notebooks are the checkout's ``notebooks/`` (and the HTML goes to its ``out/notebooks`` by
+default): an installed vicesbook without a checkout gets a clear error. Each
+``notebooks/NN_*.ipynb`` runs top to bottom in a fresh kernel (MUJOCO_GL=egl); the executed
 notebook is saved as HTML (plots and videos embedded) under ``--out``. The notebooks read their
 mode from ``VICESBOOK_MODE`` (:func:`vicesbook.notebook_mode`):
 
@@ -31,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+from vicesbook.paths import PACKAGE, checkout_root
 
 
 def local_mathjax(out: Path) -> str:
@@ -75,6 +78,16 @@ def _client_class():
 MODES = ("quick", "default", "full")
 
 
+def _checkout() -> Path:
+    """The vicesbook checkout (the notebooks and ``out/`` live there), or a clear error."""
+    root = checkout_root()
+    if root is None:
+        raise FileNotFoundError(f"the notebooks are part of a vicesbook checkout; this vicesbook "
+                                f"is installed at {PACKAGE} outside one: clone the repository "
+                                f"and run this from there")
+    return root
+
+
 def run_notebooks(out: Path, mode: str = "default", timeout: int = 3600,
                   folder: Path | None = None) -> list[Path]:
     """Execute ``folder``'s (default ``notebooks/``) ``NN_*.ipynb`` in ``mode``, each in a
@@ -91,7 +104,7 @@ def run_notebooks(out: Path, mode: str = "default", timeout: int = 3600,
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ["VICESBOOK_MODE"] = mode
     os.environ["VICESBOOK_QUICK"] = "1" if mode == "quick" else "0"
-    folder = Path(folder) if folder is not None else ROOT / "notebooks"
+    folder = Path(folder) if folder is not None else _checkout() / "notebooks"
     notebooks = sorted(folder.glob("[0-9][0-9]_*.ipynb"))
     if not notebooks:
         raise FileNotFoundError(f"no notebooks found in {folder}")
@@ -134,16 +147,20 @@ def run_notebooks(out: Path, mode: str = "default", timeout: int = 3600,
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Execute the notebooks and write HTML.")
-    parser.add_argument("--out", default=str(ROOT / "out" / "notebooks"))
+    parser.add_argument("--out", default=None, help="default: the checkout's out/notebooks")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--quick", action="store_true", help="small budgets (as in CI)")
     which.add_argument("--full", action="store_true",
                        help="notebook 03's live training at its full 200,000 steps")
     args = parser.parse_args(argv)
     mode = "quick" if args.quick else "full" if args.full else "default"
+    try:
+        out = Path(args.out) if args.out else _checkout() / "out" / "notebooks"
+    except FileNotFoundError as e:
+        parser.error(str(e))
     started = time.time()
-    written = run_notebooks(Path(args.out), mode=mode)
-    print("executed notebooks written as HTML to:", Path(args.out).resolve(),
+    written = run_notebooks(out, mode=mode)
+    print("executed notebooks written as HTML to:", out.resolve(),
           "- open 00_start_here.html first (07_findings.html has the results)")
     for path in written:
         print("  ", path.name)
