@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from vicesbook.experiments import train as train_module
-from vicesbook.experiments.evaluate import Policy, evaluate
+from vicesbook.experiments.evaluate import evaluate, load_policy
 from vicesbook.experiments.rundir import load_checkpoint
 from vicesbook.experiments.train import train
-from vicesbook.rl.ppo import PPOConfig, compute_gae, ppo_loss
+from vicesbook.rl.ppo import Policy, PPOConfig, compute_gae, ppo_loss
 
 TOY = {"num_envs": 2, "rollout_steps": 100, "epochs": 4, "minibatches": 4, "lr": 1e-3,
        "norm_reward": False}
@@ -128,7 +128,7 @@ def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
     ckpt = ("data/campaign/superseded/phase1/wiping/vices/s0_force_excess/checkpoint.pt")
     from pathlib import Path
     path = Path(__file__).resolve().parents[1] / ckpt
-    assert Policy(path).env_spec["options"]["force_penalty"] == "excess"
+    assert load_policy(path).env_spec["options"]["force_penalty"] == "excess"
 
 
 def test_resume_reproduces_the_uninterrupted_table(tmp_path):
@@ -209,7 +209,7 @@ def test_checkpoint_from_another_action_space_is_refused(tmp_path):
     assert table["robot"].iloc[0] == "sawyer" and table["trained_on"].iloc[0] == "panda"
     assert {"success", "energy", "force_mean", "joint_limit_hits"} <= set(table.columns)
     assert np.isfinite(table["energy"].iloc[0]) and table["energy"].iloc[0] > 0
-    assert Policy(out / "checkpoint.pt").env_spec["action_space"] == "ee_medium"
+    assert load_policy(out / "checkpoint.pt").env_spec["action_space"] == "ee_medium"
 
 
 def test_config_rejects_nonsense():
@@ -418,7 +418,7 @@ def test_a_checkpoint_of_another_format_gets_a_clear_error(tmp_path):
     ckpt = load_checkpoint(out / "checkpoint.pt")
     del ckpt["obs_dim"]
     with pytest.raises(ValueError, match="checkpoint format differs.*KeyError.*obs_dim"):
-        Policy(ckpt)
+        Policy.from_checkpoint(ckpt)
 
 
 def test_stiffness_rise_on_a_constructed_trace():

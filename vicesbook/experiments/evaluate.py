@@ -13,43 +13,19 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 
 from vicesbook.experiments.provenance import code_version, portable_path
 from vicesbook.experiments.rundir import load_checkpoint
-from vicesbook.rl.ppo import Agent, PPOConfig, RunningMeanStd
+from vicesbook.rl.ppo import Policy
 from vicesbook.rl.workers import EnvSpec, flatten
 
 
-class Policy:
-    """A trained policy as a function ``observation dict -> action`` (mean action)."""
-
-    def __init__(self, checkpoint: str | Path | dict) -> None:
-        ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
-        where = "the checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)
-        try:
-            cfg = PPOConfig.from_dict(ckpt["ppo_config"])
-            self.config, self.env_spec = cfg, ckpt["env_spec"]
-            self.agent = Agent(ckpt["obs_dim"], ckpt["act_dim"], cfg.hidden, cfg.init_log_std,
-                               tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None,
-                               cfg.cnn_precision)
-            self.agent.load_state_dict(ckpt["learner"]["agent"])
-        except (KeyError, ValueError, RuntimeError) as e:
-            raise ValueError(f"{where} was written by a vicesbook whose checkpoint format differs "
-                             f"from this one (code version {ckpt.get('code_version', 'unknown')}): "
-                             f"{type(e).__name__}: {e}") from None
-        self.agent.eval()
-        self.obs_rms = RunningMeanStd((ckpt["obs_dim"],))
-        self.obs_rms.load_state_dict(ckpt["learner"]["obs_rms"])
-
-    @torch.no_grad()
-    def __call__(self, observation: dict) -> np.ndarray:
-        vec, image = flatten(observation)
-        if self.config.norm_obs:
-            vec = np.clip((vec - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
-        img = torch.as_tensor(image[None]) if image is not None else None
-        mean, _, _ = self.agent(torch.as_tensor(vec[None], dtype=torch.float32), img)
-        return np.clip(mean[0].numpy().astype(np.float64), -1.0, 1.0)
+def load_policy(checkpoint: str | Path | dict) -> Policy:
+    """The :class:`~vicesbook.rl.ppo.Policy` of a ``checkpoint.pt`` (or of an already loaded
+    checkpoint dict), with a clear error if the file is not a checkpoint of this format."""
+    if isinstance(checkpoint, dict):
+        return Policy.from_checkpoint(checkpoint)
+    return Policy.from_checkpoint(load_checkpoint(checkpoint), str(checkpoint))
 
 
 def _trace_row(env, episode: int, step: int, action: np.ndarray, ts) -> dict:
@@ -118,7 +94,7 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     if int(video_every) != video_every or video_every < 1:
         raise ValueError(f"video_every must be a positive whole number of steps, got "
                          f"{video_every!r}")
-    policy = Policy(checkpoint)
+    policy = load_policy(checkpoint)
     spec = dict(policy.env_spec)
     if action_space is not None and action_space != spec["action_space"]:
         raise ValueError(f"checkpoint was trained in action space {spec['action_space']!r}; "

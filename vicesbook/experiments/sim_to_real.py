@@ -124,12 +124,12 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
     The policy runs its mean action (deterministic), as :func:`vicesbook.experiments.evaluate.
     evaluate` does.
     """
-    from vicesbook.experiments.evaluate import Policy
+    from vicesbook.experiments.evaluate import load_policy
     from vicesbook.tasks import make
 
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
-    policy = Policy(checkpoint)
+    policy = load_policy(checkpoint)
     spec = dict(policy.env_spec)
     if spec["task"] != "wiping":
         raise ValueError(f"the sim-to-real protocol is the wiping task's; the checkpoint was "

@@ -1,5 +1,6 @@
 """Proximal Policy Optimization (Schulman et al., 2017) in one file, read top to bottom:
-config -> normalisers -> networks -> pure GAE and loss -> the training loop.
+config -> normalisers -> networks -> pure GAE and loss -> the training loop -> the trained
+policy (:class:`Policy`, what evaluations run).
 
 The loop is the classic clipped-surrogate PPO with a Gaussian policy (state-independent
 log-std), a separate value head, observation and reward normalisation, GAE that keeps time-limit
@@ -35,6 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
+
+from vicesbook.rl.workers import flatten
 
 
 CNN_PRECISIONS = ("float32", "bfloat16")
@@ -500,3 +503,47 @@ class PPO:
         self.ret_rms.load_state_dict(state["ret_rms"])
         self.iteration_done = state["iteration_done"]
         self.generator.set_state(state["generator"])
+
+
+# -- a trained policy --------------------------------------------------------------------------
+class Policy:
+    """A trained policy as a function ``observation dict -> action``: the agent's mean action
+    (deterministic), clipped to [-1, 1], on the observation normalised as in training.
+
+    :meth:`from_checkpoint` builds one from a loaded checkpoint dict (reading the file is the
+    experiments' job: :func:`vicesbook.experiments.rundir.load_checkpoint`, or
+    :func:`vicesbook.experiments.evaluate.load_policy` for both steps)."""
+
+    def __init__(self, agent: Agent, obs_rms: RunningMeanStd, config: PPOConfig,
+                 env_spec: dict) -> None:
+        self.agent, self.obs_rms, self.config, self.env_spec = agent, obs_rms, config, env_spec
+        self.agent.eval()
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict, source: str = "the checkpoint") -> "Policy":
+        """The policy of a checkpoint written by training; a ``ValueError`` naming ``source``
+        (e.g. its path) when its format differs from this code's."""
+        try:
+            cfg = PPOConfig.from_dict(ckpt["ppo_config"])
+            env_spec = ckpt["env_spec"]
+            agent = Agent(ckpt["obs_dim"], ckpt["act_dim"], cfg.hidden, cfg.init_log_std,
+                          tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None,
+                          cfg.cnn_precision)
+            agent.load_state_dict(ckpt["learner"]["agent"])
+        except (KeyError, ValueError, RuntimeError) as e:
+            raise ValueError(f"{source} was written by a vicesbook whose checkpoint format "
+                             f"differs from this one (code version "
+                             f"{ckpt.get('code_version', 'unknown')}): "
+                             f"{type(e).__name__}: {e}") from None
+        obs_rms = RunningMeanStd((ckpt["obs_dim"],))
+        obs_rms.load_state_dict(ckpt["learner"]["obs_rms"])
+        return cls(agent, obs_rms, cfg, env_spec)
+
+    @torch.no_grad()
+    def __call__(self, observation: dict) -> np.ndarray:
+        vec, image = flatten(observation)
+        if self.config.norm_obs:
+            vec = np.clip((vec - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
+        img = torch.as_tensor(image[None]) if image is not None else None
+        mean, _, _ = self.agent(torch.as_tensor(vec[None], dtype=torch.float32), img)
+        return np.clip(mean[0].numpy().astype(np.float64), -1.0, 1.0)
