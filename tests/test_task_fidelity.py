@@ -277,7 +277,9 @@ def test_pressing_harder_costs_force_and_penalty_without_wiping_more():
     """The scripted press on vices, kz 100: 0.5 cm below the surface stays under the 10 N wipe
     threshold (nothing wiped); 2 and 4 cm wipe everything, the deeper press with more force
     and a larger penalty in both forms."""
-    t = wiping.pressing_study(depths=(0.005, 0.02, 0.04), stiffness_z=(100.0,), seeds=(0,))
+    from vicesbook.experiments.studies import pressing_study
+
+    t = pressing_study(depths=(0.005, 0.02, 0.04), stiffness_z=(100.0,), seeds=(0,))
     assert t["force_mean_contact"].is_monotonic_increasing
     assert t["force_mean_contact"].iloc[0] < wiping.WIPE_FORCE_THRESHOLD
     assert list(t["wiped"]) == [0.0, 1.0, 1.0] and list(t["wipe_reward"]) == [0.0, 40.0, 40.0]

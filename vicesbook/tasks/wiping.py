@@ -648,37 +648,3 @@ def force_penalties(forces: np.ndarray) -> dict[str, float]:
     return {"lineage": FORCE_PER_NEWTON * float(np.where(over, f, 0.0).mean()),
             "excess": FORCE_WEIGHT * float(np.where(over, f - PAYLOAD, 0.0).mean()) / PAYLOAD}
 
-
-def pressing_study(depths=(0.005, 0.01, 0.02, 0.04, 0.08), stiffness_z=(100.0, 300.0),
-                   seeds=(0, 1, 2, 3), robot: str = "panda"):
-    """How hard pressing pays: :func:`scripted_policy` (privileged: it knows the table height)
-    on ``vices`` with the low-dimensional observation, pressing ``depth`` m below the surface
-    with z stiffness ``kz`` (1/s^2). One row per episode: wiped fraction, control steps, mean
-    and 95th-percentile force in contact (N), the wiping reward (elements and completion
-    bonus) and what each force-penalty form charges over the episode."""
-    import pandas as pd
-
-    from vicesbook.tasks import make
-    rows = []
-    for depth in depths:
-        for kz in stiffness_z:
-            for seed in seeds:
-                env = make("wiping", robot, "vices", seed=seed, observation="lowdim")
-                ts = env.reset()
-                wipe, paid = 0.0, {"lineage": 0.0, "excess": 0.0}
-                while not ts.last():
-                    ts = env.step(scripted_policy(env, press_depth=depth, stiffness_z=kz))
-                    terms = env.task.last_reward_terms
-                    wipe += terms.get("wipe", 0.0) + terms.get("complete", 0.0)
-                    for form, value in force_penalties(
-                            env.task.meters.forces[-env.task.controller.n_substeps:]).items():
-                        paid[form] += value
-                m = env.task.meters
-                rows.append({"depth_cm": 100 * depth, "stiffness_z": kz, "seed": seed,
-                             "wiped": m.success, "steps": m.steps,
-                             "force_mean_contact": m.force_mean_contact,
-                             "force_p95": m.force_p95, "wipe_reward": wipe,
-                             "penalty_lineage": paid["lineage"],
-                             "penalty_excess": paid["excess"]})
-                env.close()
-    return pd.DataFrame(rows)

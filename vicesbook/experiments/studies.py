@@ -1,5 +1,9 @@
-"""Closed-loop experiments on an arm in free space, for the notebooks: step responses, gain
-grids, torque traces. Each runs the real 500 Hz loop of :mod:`vicesbook.control.loop`.
+"""The notebooks' studies: small closed-loop experiments that each return a tidy table.
+
+* The control laws on an arm in free space (notebook 01): :func:`step_response` and its
+  :func:`step_metrics`, :func:`lambda_form_comparison`, :func:`gain_grid`, :func:`torque_trace`.
+  Each runs the real 500 Hz loop of :mod:`vicesbook.control.loop`.
+* How hard pressing pays on the wiping task (notebook 05): :func:`pressing_study`.
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ from vicesbook.control import free_space_controller
 from vicesbook.control.operational import jacobian_transpose_impedance, orientation_error
 from vicesbook.control.profile import LAMBDA_FORMS, PAPER
 from vicesbook.robots.arm import PHYSICS_TIMESTEP
+from vicesbook.tasks import make
+from vicesbook.tasks.wiping import force_penalties, scripted_policy
 
 SETTLE_TOLERANCE = 0.02  # settling: within 2 % of the step size for good
 
@@ -121,4 +127,37 @@ def torque_trace(robot: str, action_space: str, actions: np.ndarray,
             c.substep(k, lambda s: c.space.plan(a, s))
             rows.append({"t": (i * c.n_substeps + k) * PHYSICS_TIMESTEP,
                          **{f"tau{j + 1}": float(v) for j, v in enumerate(c.last_torque)}})
+    return pd.DataFrame(rows)
+
+
+def pressing_study(depths=(0.005, 0.01, 0.02, 0.04, 0.08), stiffness_z=(100.0, 300.0),
+                   seeds=(0, 1, 2, 3), robot: str = "panda"):
+    """How hard pressing pays: :func:`vicesbook.tasks.wiping.scripted_policy` (privileged: it
+    knows the table height) on ``vices`` with the low-dimensional observation, pressing
+    ``depth`` m below the surface with z stiffness ``kz`` (1/s^2). One row per episode: wiped
+    fraction, control steps, mean and 95th-percentile force in contact (N), the wiping reward
+    (elements and completion bonus) and what each force-penalty form charges over the
+    episode."""
+    rows = []
+    for depth in depths:
+        for kz in stiffness_z:
+            for seed in seeds:
+                env = make("wiping", robot, "vices", seed=seed, observation="lowdim")
+                ts = env.reset()
+                wipe, paid = 0.0, {"lineage": 0.0, "excess": 0.0}
+                while not ts.last():
+                    ts = env.step(scripted_policy(env, press_depth=depth, stiffness_z=kz))
+                    terms = env.task.last_reward_terms
+                    wipe += terms.get("wipe", 0.0) + terms.get("complete", 0.0)
+                    for form, value in force_penalties(
+                            env.task.meters.forces[-env.task.controller.n_substeps:]).items():
+                        paid[form] += value
+                m = env.task.meters
+                rows.append({"depth_cm": 100 * depth, "stiffness_z": kz, "seed": seed,
+                             "wiped": m.success, "steps": m.steps,
+                             "force_mean_contact": m.force_mean_contact,
+                             "force_p95": m.force_p95, "wipe_reward": wipe,
+                             "penalty_lineage": paid["lineage"],
+                             "penalty_excess": paid["excess"]})
+                env.close()
     return pd.DataFrame(rows)
