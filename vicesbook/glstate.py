@@ -1,4 +1,6 @@
-"""This process's OpenGL state, as far as forking and Mesa's rasteriser threads are concerned.
+"""OpenGL state for rendering in subprocesses: the environment a process that renders agent
+images is started with (Mesa's rasteriser threads), and whether this process has opened a GL
+context (then it must not fork workers).
 
 Light on purpose (only ``os``): the campaign's scheduler and the worker start-up read it without
 importing MuJoCo.
