@@ -116,6 +116,32 @@ def test_the_learner_stepping_a_group_itself_does_not_change_the_result(tmp_path
     assert default_layout(4, cores=2, renders=True) == (2, False)
 
 
+def test_tables_and_checkpoints_with_the_old_force_mean_column_read_under_todays_name(tmp_path):
+    """``episode/force_mean`` (the mean over every substep) is logged as
+    ``episode/force_mean_all`` now: an old table, and the rows of an old checkpoint that a resume
+    continues, read with the new name and the same numbers, in the same column order."""
+    from vicesbook.experiments.rundir import read_metrics, upgrade_checkpoint
+    from vicesbook.rl.ppo import EPISODE_KEYS
+
+    assert "force_mean_all" in EPISODE_KEYS and "force_mean" not in EPISODE_KEYS
+    old = pd.DataFrame({"env_steps": [1, 2], "episode/force_mean": [0.5, 1.5],
+                        "episode/force_mean_contact": [5.0, 6.0]})
+    old.to_csv(tmp_path / "old.csv", index=False)
+    table = read_metrics(tmp_path / "old.csv")
+    assert list(table.columns) == ["env_steps", "episode/force_mean_all",
+                                   "episode/force_mean_contact"]
+    assert list(table["episode/force_mean_all"]) == [0.5, 1.5]
+    mixed = pd.DataFrame({"episode/force_mean": [0.5, np.nan],
+                          "episode/force_mean_all": [np.nan, 1.5]})
+    mixed.to_csv(tmp_path / "mixed.csv", index=False)
+    assert list(read_metrics(tmp_path / "mixed.csv").columns) == ["episode/force_mean_all"]
+    assert list(read_metrics(tmp_path / "mixed.csv")["episode/force_mean_all"]) == [0.5, 1.5]
+    ckpt = {"env_spec": {"task": "door", "options": {}},
+            "rows": [{"env_steps": 1, "episode/force_mean": 0.5, "episode/force_max": 9.0}]}
+    assert list(upgrade_checkpoint(ckpt)["rows"][0].items()) == [
+        ("env_steps", 1), ("episode/force_mean_all", 0.5), ("episode/force_max", 9.0)]
+
+
 def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
     from vicesbook.experiments.rundir import upgrade_checkpoint
     old = {"env_spec": {"task": "wiping", "options": {"observation": "image"}}}
@@ -207,7 +233,8 @@ def test_checkpoint_from_another_action_space_is_refused(tmp_path):
     # zero-shot on the other robot: runs, and reports the paper's metrics
     table = evaluate(out / "checkpoint.pt", robot="sawyer", episodes=1)
     assert table["robot"].iloc[0] == "sawyer" and table["trained_on"].iloc[0] == "panda"
-    assert {"success", "energy", "force_mean", "joint_limit_hits"} <= set(table.columns)
+    assert {"success", "energy", "force_mean_all", "force_mean_contact",
+            "joint_limit_hits"} <= set(table.columns)
     assert np.isfinite(table["energy"].iloc[0]) and table["energy"].iloc[0] > 0
     assert load_policy(out / "checkpoint.pt").env_spec["action_space"] == "ee_medium"
 

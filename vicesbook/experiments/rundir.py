@@ -15,6 +15,7 @@ import os
 import shutil
 from pathlib import Path
 
+import pandas as pd
 import torch
 
 from vicesbook.paths import writable
@@ -98,15 +99,48 @@ def load_checkpoint(path: str | Path) -> dict:
 LEGACY_TASK_DEFAULTS = {"wiping": {"force_penalty": "excess"}}  # the default before the option existed
 
 
+# metrics.csv columns renamed since: the old name -> the name written now, for the same numbers
+# (``episode/force_mean`` was the mean force over every substep, free motion included, under a
+# name that read as the paper's mean force in contact, ``episode/force_mean_contact``)
+RENAMED_METRICS = {"episode/force_mean": "episode/force_mean_all"}
+
+
 def upgrade_checkpoint(ckpt: dict) -> dict:
     """Fill in the options an older checkpoint left to defaults that have changed since
-    (``LEGACY_TASK_DEFAULTS``), so that it keeps the task it was trained on."""
+    (``LEGACY_TASK_DEFAULTS``), so that it keeps the task it was trained on; and give its
+    metrics rows today's column names (``RENAMED_METRICS``), so that a resumed run's table has
+    one column per meter."""
     spec = ckpt["env_spec"]
     legacy = LEGACY_TASK_DEFAULTS.get(spec.get("task"), {})
     missing = {k: v for k, v in legacy.items() if k not in spec.get("options", {})}
     if missing:
         ckpt["env_spec"] = {**spec, "options": {**spec.get("options", {}), **missing}}
+    if ckpt.get("rows"):
+        ckpt["rows"] = [upgrade_metrics_row(row) for row in ckpt["rows"]]
     return ckpt
+
+
+def upgrade_metrics_row(row: dict) -> dict:
+    """A metrics row with today's column names (``RENAMED_METRICS``), in the same order."""
+    if not any(old in row for old in RENAMED_METRICS):
+        return row
+    return {RENAMED_METRICS.get(k, k): v for k, v in row.items()}
+
+
+def read_metrics(path: str | Path) -> pd.DataFrame:
+    """A run's ``metrics.csv`` with today's column names (``RENAMED_METRICS``): tables written
+    before a rename read as new ones (a table with both names keeps the new one, filled in from
+    the old where empty)."""
+    table = pd.read_csv(path)
+    for old, new in RENAMED_METRICS.items():
+        if old not in table:
+            continue
+        if new in table:
+            table[new] = table[new].fillna(table[old])
+            table = table.drop(columns=old)
+        else:
+            table = table.rename(columns={old: new})
+    return table
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -105,16 +105,18 @@ def run_one(grid: Grid, run: dict) -> dict:
 
 
 def _summarise(grid: Grid, results: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    from vicesbook.experiments.rundir import read_metrics  # old tables under today's names
+
     rows, curves = [], []
     for res in results:
         metrics = Path(res["run_dir"]) / "metrics.csv"
         row = dict(res)
         if metrics.exists():
-            table = pd.read_csv(metrics)
+            table = read_metrics(metrics)
             curves.append(table)
             tail = table.tail(FINAL_WINDOW)
             row["env_steps"] = int(table["env_steps"].iloc[-1])
-            for key in ("return", "success", "energy", "force_mean", "force_max",
+            for key in ("return", "success", "energy", "force_mean_all", "force_max",
                         "force_mean_contact", "force_p95", "contact_fraction",
                         "energy_above_gravity", "joint_limit_hits", "diverged"):
                 if f"episode/{key}" in tail:

@@ -159,7 +159,9 @@ class PPOConfig:
         return cls(**values)
 
 
-EPISODE_KEYS = ("return", "length", "success", "energy", "force_mean", "force_max",
+# the episode meters logged as metrics.csv's ``episode/<key>`` columns (``force_mean_all`` was
+# logged as ``episode/force_mean`` before: vicesbook.experiments.rundir.RENAMED_METRICS)
+EPISODE_KEYS = ("return", "length", "success", "energy", "force_mean_all", "force_max",
                 "force_mean_contact", "force_p95", "contact_fraction", "energy_above_gravity",
                 "joint_limit_hits", "collisions", "diverged")
 
