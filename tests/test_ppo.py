@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from vicesbook.experiments import train as train_module
-from vicesbook.experiments.evaluate import Policy, evaluate
+from vicesbook.experiments.evaluate import evaluate, load_policy
 from vicesbook.experiments.rundir import load_checkpoint
 from vicesbook.experiments.train import train
-from vicesbook.rl.ppo import PPOConfig, compute_gae, ppo_loss
+from vicesbook.rl.ppo import Policy, PPOConfig, compute_gae, ppo_loss
 
 TOY = {"num_envs": 2, "rollout_steps": 100, "epochs": 4, "minibatches": 4, "lr": 1e-3,
        "norm_reward": False}
@@ -116,6 +116,32 @@ def test_the_learner_stepping_a_group_itself_does_not_change_the_result(tmp_path
     assert default_layout(4, cores=2, renders=True) == (2, False)
 
 
+def test_tables_and_checkpoints_with_the_old_force_mean_column_read_under_todays_name(tmp_path):
+    """``episode/force_mean`` (the mean over every substep) is logged as
+    ``episode/force_mean_all`` now: an old table, and the rows of an old checkpoint that a resume
+    continues, read with the new name and the same numbers, in the same column order."""
+    from vicesbook.experiments.rundir import read_metrics, upgrade_checkpoint
+    from vicesbook.rl.ppo import EPISODE_KEYS
+
+    assert "force_mean_all" in EPISODE_KEYS and "force_mean" not in EPISODE_KEYS
+    old = pd.DataFrame({"env_steps": [1, 2], "episode/force_mean": [0.5, 1.5],
+                        "episode/force_mean_contact": [5.0, 6.0]})
+    old.to_csv(tmp_path / "old.csv", index=False)
+    table = read_metrics(tmp_path / "old.csv")
+    assert list(table.columns) == ["env_steps", "episode/force_mean_all",
+                                   "episode/force_mean_contact"]
+    assert list(table["episode/force_mean_all"]) == [0.5, 1.5]
+    mixed = pd.DataFrame({"episode/force_mean": [0.5, np.nan],
+                          "episode/force_mean_all": [np.nan, 1.5]})
+    mixed.to_csv(tmp_path / "mixed.csv", index=False)
+    assert list(read_metrics(tmp_path / "mixed.csv").columns) == ["episode/force_mean_all"]
+    assert list(read_metrics(tmp_path / "mixed.csv")["episode/force_mean_all"]) == [0.5, 1.5]
+    ckpt = {"env_spec": {"task": "door", "options": {}},
+            "rows": [{"env_steps": 1, "episode/force_mean": 0.5, "episode/force_max": 9.0}]}
+    assert list(upgrade_checkpoint(ckpt)["rows"][0].items()) == [
+        ("env_steps", 1), ("episode/force_mean_all", 0.5), ("episode/force_max", 9.0)]
+
+
 def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
     from vicesbook.experiments.rundir import upgrade_checkpoint
     old = {"env_spec": {"task": "wiping", "options": {"observation": "image"}}}
@@ -128,7 +154,7 @@ def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
     ckpt = ("data/campaign/superseded/phase1/wiping/vices/s0_force_excess/checkpoint.pt")
     from pathlib import Path
     path = Path(__file__).resolve().parents[1] / ckpt
-    assert Policy(path).env_spec["options"]["force_penalty"] == "excess"
+    assert load_policy(path).env_spec["options"]["force_penalty"] == "excess"
 
 
 def test_resume_reproduces_the_uninterrupted_table(tmp_path):
@@ -207,9 +233,10 @@ def test_checkpoint_from_another_action_space_is_refused(tmp_path):
     # zero-shot on the other robot: runs, and reports the paper's metrics
     table = evaluate(out / "checkpoint.pt", robot="sawyer", episodes=1)
     assert table["robot"].iloc[0] == "sawyer" and table["trained_on"].iloc[0] == "panda"
-    assert {"success", "energy", "force_mean", "joint_limit_hits"} <= set(table.columns)
+    assert {"success", "energy", "force_mean_all", "force_mean_contact",
+            "joint_limit_hits"} <= set(table.columns)
     assert np.isfinite(table["energy"].iloc[0]) and table["energy"].iloc[0] > 0
-    assert Policy(out / "checkpoint.pt").env_spec["action_space"] == "ee_medium"
+    assert load_policy(out / "checkpoint.pt").env_spec["action_space"] == "ee_medium"
 
 
 def test_config_rejects_nonsense():
@@ -418,7 +445,7 @@ def test_a_checkpoint_of_another_format_gets_a_clear_error(tmp_path):
     ckpt = load_checkpoint(out / "checkpoint.pt")
     del ckpt["obs_dim"]
     with pytest.raises(ValueError, match="checkpoint format differs.*KeyError.*obs_dim"):
-        Policy(ckpt)
+        Policy.from_checkpoint(ckpt)
 
 
 def test_stiffness_rise_on_a_constructed_trace():

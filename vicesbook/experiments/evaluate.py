@@ -13,43 +13,19 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 
 from vicesbook.experiments.provenance import code_version, portable_path
 from vicesbook.experiments.rundir import load_checkpoint
-from vicesbook.rl.ppo import Agent, PPOConfig, RunningMeanStd
+from vicesbook.rl.ppo import Policy
 from vicesbook.rl.workers import EnvSpec, flatten
 
 
-class Policy:
-    """A trained policy as a function ``observation dict -> action`` (mean action)."""
-
-    def __init__(self, checkpoint: str | Path | dict) -> None:
-        ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
-        where = "the checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)
-        try:
-            cfg = PPOConfig.from_dict(ckpt["ppo_config"])
-            self.config, self.env_spec = cfg, ckpt["env_spec"]
-            self.agent = Agent(ckpt["obs_dim"], ckpt["act_dim"], cfg.hidden, cfg.init_log_std,
-                               tuple(ckpt["image_shape"]) if ckpt["image_shape"] else None,
-                               cfg.cnn_precision)
-            self.agent.load_state_dict(ckpt["learner"]["agent"])
-        except (KeyError, ValueError, RuntimeError) as e:
-            raise ValueError(f"{where} was written by a vicesbook whose checkpoint format differs "
-                             f"from this one (code version {ckpt.get('code_version', 'unknown')}): "
-                             f"{type(e).__name__}: {e}") from None
-        self.agent.eval()
-        self.obs_rms = RunningMeanStd((ckpt["obs_dim"],))
-        self.obs_rms.load_state_dict(ckpt["learner"]["obs_rms"])
-
-    @torch.no_grad()
-    def __call__(self, observation: dict) -> np.ndarray:
-        vec, image = flatten(observation)
-        if self.config.norm_obs:
-            vec = np.clip((vec - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
-        img = torch.as_tensor(image[None]) if image is not None else None
-        mean, _, _ = self.agent(torch.as_tensor(vec[None], dtype=torch.float32), img)
-        return np.clip(mean[0].numpy().astype(np.float64), -1.0, 1.0)
+def load_policy(checkpoint: str | Path | dict) -> Policy:
+    """The :class:`~vicesbook.rl.ppo.Policy` of a ``checkpoint.pt`` (or of an already loaded
+    checkpoint dict), with a clear error if the file is not a checkpoint of this format."""
+    if isinstance(checkpoint, dict):
+        return Policy.from_checkpoint(checkpoint)
+    return Policy.from_checkpoint(load_checkpoint(checkpoint), str(checkpoint))
 
 
 def _trace_row(env, episode: int, step: int, action: np.ndarray, ts) -> dict:
@@ -118,7 +94,7 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     if int(video_every) != video_every or video_every < 1:
         raise ValueError(f"video_every must be a positive whole number of steps, got "
                          f"{video_every!r}")
-    policy = Policy(checkpoint)
+    policy = load_policy(checkpoint)
     spec = dict(policy.env_spec)
     if action_space is not None and action_space != spec["action_space"]:
         raise ValueError(f"checkpoint was trained in action space {spec['action_space']!r}; "
@@ -165,3 +141,36 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     if trace:
         return pd.DataFrame(rows), pd.DataFrame(steps)
     return pd.DataFrame(rows)
+
+
+def add_arguments(sub) -> None:
+    """The ``evaluate`` command's parser (``python -m vicesbook evaluate``)."""
+    from vicesbook.cli_args import _non_negative, _positive, add_command
+    from vicesbook.robots.specs import ARMS, PROXY_ARMS
+    from vicesbook.tasks.settings import PRESETS_NAMES
+
+    e = add_command(sub, "evaluate", "evaluate a checkpoint on any robot")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--robot", default=None, choices=list(ARMS) + list(PROXY_ARMS),
+                   help="default: the robot it was trained on (panda_real: the sim-to-real "
+                        "proxy)")
+    e.add_argument("--episodes", type=_positive, default=20)
+    e.add_argument("--seed", type=_non_negative, default=10_000,
+                   help="seed of the first episode (then +1 per episode)")
+    e.add_argument("--video", default=None, help="write the first episode as mp4")
+    e.add_argument("--csv", default=None, help="write per-episode results")
+    e.add_argument("--settings", choices=PRESETS_NAMES, default=None,
+                   help="evaluate under these task settings (default: the checkpoint's)")
+
+
+def main(args) -> int:
+    """Run the ``evaluate`` command: a summary of the episodes on stdout; returns the exit
+    status."""
+    table = evaluate(args.checkpoint, args.robot, args.episodes, args.seed, args.video,
+                     task_options=({"settings": args.settings} if args.settings else None))
+    cols = [c for c in ("success", "return", "energy", "force_mean_contact", "force_max",
+                        "joint_limit_hits") if c in table]
+    print(table[cols].describe().loc[["mean", "std", "min", "max"]].to_string())
+    if args.csv:
+        table.to_csv(args.csv, index=False)
+    return 0
