@@ -147,8 +147,9 @@ class VicesEnv(_Base):
 
     def _info(self, last: bool, discount: float | None) -> dict:
         task = self._env.task
-        info = {"success": float(task.meters.success),
-                "reward_terms": {k: float(v) for k, v in task.last_reward_terms.items()}}
+        record = task.step_record()
+        info = {"success": record.success,
+                "reward_terms": {k: float(v) for k, v in record.reward_terms.items()}}
         if discount is not None:
             info["discount"] = float(discount)
         if last:

@@ -343,16 +343,37 @@ if numba is not None:
 
 
 @cached_njit
-def control_period(
-        mp, dp, n_sub, law, qpos, qvel, qfrc_bias, site_xpos, site_xmat, geom_xpos, geom_xmat,
-        ctrl, c0, site, site_body, qs, ds, jdot_on, jac, minv_jt, mass, jdot, target, kp, kd, kv,
-        pos_s, quat_s, q0, pkp, pkd, pon, form, limit, dt, ncon_view, contact_view, arena_addr,
-        arena_i4, stride_i4, geom1_i4, geom2_i4, masks, lever, record_geoms, out_tau, out_energy,
-        out_ee, out_force, out_normal, out_gpos, out_gmat, out_ncon, st_j, st_m, st_lam, st_tw,
-        st_q, st_qd, st_b, st_quat, st_jdq):
+def control_period(mj, arrays, arm, law_args, contacts, scratch, out, state):
     """Substeps 0..n_sub-1 of one control period (``mj_step1`` of substep 0 already done
-    by the caller), as :class:`vicesbook.control.period.CompiledPeriod` describes. ``law``: 0
-    joint torque, 1 joint velocity, 2 joint impedance, 3 end-effector impedance."""
+    by the caller), as :class:`vicesbook.control.period.CompiledPeriod` describes.
+
+    The arguments come packed as tuples (:meth:`CompiledPeriod.run` builds them):
+
+    * ``mj = (model address, data address, n_sub, dt)``;
+    * ``arrays``: the MjData arrays ``(qpos, qvel, qfrc_bias, site_xpos, site_xmat, geom_xpos,
+      geom_xmat, ctrl)``;
+    * ``arm = (first ctrl index, site id, site body, first qpos, first dof, jdot on, torque
+      limits)``;
+    * ``law_args``: :class:`vicesbook.control.action_spaces.KernelArguments` as a plain tuple
+      (``law`` 0 joint torque, 1 joint velocity, 2 joint impedance, 3 end-effector impedance);
+    * ``contacts = (ncon view, contact-pointer view, arena address, arena as int32, mjContact
+      stride, geom1 offset, geom2 offset (all in int32 units), meter masks, torque lever,
+      recorded geoms)``;
+    * ``scratch = (jac, minv_jt, mass, jdot)``, work arrays of the model's size;
+    * ``out``: the :class:`~vicesbook.control.period.PeriodRecord` arrays ``(torque, energy,
+      ee_pos, force, normal, geom_pos, geom_mat, ncon)``;
+    * ``state``: the last substep's state, written for ``last_state`` ``(J, M, Lambda^-1,
+      twist, q, qdot, bias, quat, Jdot qdot)``.
+    """
+    mp, dp, n_sub, dt = mj
+    qpos, qvel, qfrc_bias, site_xpos, site_xmat, geom_xpos, geom_xmat, ctrl = arrays
+    c0, site, site_body, qs, ds, jdot_on, limit = arm
+    law, target, kp, kd, kv, pos_s, quat_s, q0, pkp, pkd, pon, form = law_args
+    (ncon_view, contact_view, arena_addr, arena_i4, stride_i4, geom1_i4, geom2_i4, masks, lever,
+     record_geoms) = contacts
+    jac, minv_jt, mass, jdot = scratch
+    out_tau, out_energy, out_ee, out_force, out_normal, out_gpos, out_gmat, out_ncon = out
+    st_j, st_m, st_lam, st_tw, st_q, st_qd, st_b, st_quat, st_jdq = state
     nv = jac.shape[1]
     n = out_tau.shape[1]
     n_meters = masks.shape[0]
@@ -397,7 +418,7 @@ def control_period(
                     for c in range(nv):
                         s += jdot[i, c] * qvel[c]
                     st_jdq[i] = s
-        # --- the law (vicesbook.control.joint / compiled.ee_impedance_torque) ---
+        # --- the law (vicesbook.control.joint / ee_impedance_torque) ---
         if law == 3:
             ee_impedance_torque(
                 st_j, st_lam, st_m, st_b, st_q, st_qd, st_tw, site_xpos[site], st_quat,

@@ -222,15 +222,19 @@ class CompiledPeriod:
         plan(r.read(d))
         law = c.space.kernel_arguments()
         rec, lay = self.record, self.layout
-        jdot_on = bool(c.profile.jdot)
         kernels.control_period(
-            m._address, d._address, c.n_substeps, law.law, d.qpos, d.qvel, d.qfrc_bias,
-            d.site_xpos, d.site_xmat, d.geom_xpos, d.geom_xmat, d.ctrl, c.ctrl_slice.start,
-            r.site_id, r.site_body, r.qpos.start, r.dofs.start, jdot_on, *self._scratch,
-            *law[1:], r.torque_limit, float(m.opt.timestep), self._ncon, self._contact_ptr,
-            self._arena_addr, self._arena, lay.contact_size // 4, lay.geom1 // 4, lay.geom2 // 4,
-            self._masks, self._lever, self._record_geoms, rec.torque, rec.energy, rec.ee_pos,
-            rec.force, rec.normal, rec.geom_pos, rec.geom_mat, rec.ncon, *self._state)
+            (m._address, d._address, c.n_substeps, self._dt),
+            (d.qpos, d.qvel, d.qfrc_bias, d.site_xpos, d.site_xmat, d.geom_xpos, d.geom_xmat,
+             d.ctrl),
+            (c.ctrl_slice.start, r.site_id, r.site_body, r.qpos.start, r.dofs.start,
+             bool(c.profile.jdot), r.torque_limit),
+            tuple(law),
+            (self._ncon, self._contact_ptr, self._arena_addr, self._arena, lay.contact_size // 4,
+             lay.geom1 // 4, lay.geom2 // 4, self._masks, self._lever, self._record_geoms),
+            self._scratch,
+            (rec.torque, rec.energy, rec.ee_pos, rec.force, rec.normal, rec.geom_pos,
+             rec.geom_mat, rec.ncon),
+            self._state)
         if rec.ncon[0] != d.ncon:
             raise RuntimeError(f"the compiled period read {rec.ncon[0]} contacts (-1: outside the "
                                f"arena), MuJoCo reports {d.ncon}: mjData layout mismatch")

@@ -61,7 +61,7 @@ def step_response(robot: str = "panda", distance: float = 0.1, axis: int | np.nd
             m, d = c.physics.model.ptr, c.physics.data.ptr
             mujoco.mj_step1(m, d)
             state = c.reader.read(d)
-            d.ctrl[c._ctrl] = jacobian_transpose_impedance(state, goal, q0, kp_v, kd_v, mass)
+            d.ctrl[c.ctrl_slice] = jacobian_transpose_impedance(state, goal, q0, kp_v, kd_v, mass)
             mujoco.mj_step2(m, d)
         rel = state.ee_pos_world - p0
         along = float(rel @ direction)

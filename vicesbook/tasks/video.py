@@ -47,8 +47,9 @@ def render_episode(env, policy: Callable, max_steps: int | None = None, camera: 
         steps += 1
         if steps % every == 0:
             frames.append(physics.render(height, width, camera_id=camera))
-        log.append({"step": steps, "reward": ts.reward, **env.task.last_reward_terms,
-                    "success": env.task.meters.success, "energy": env.task.meters.energy})
+        record = env.task.step_record()
+        log.append({"step": steps, "reward": ts.reward, **record.reward_terms,
+                    "success": record.success, "energy": env.task.meters.energy})
     return frames, log
 
 
