@@ -473,8 +473,11 @@ def test_evaluate_trace_decodes_the_actions_of_a_vices_policy(tmp_path):
     assert len(trace) == int(table["steps"].iloc[0]) == 200
     k = trace[[f"stiffness_{i}" for i in range(6)]].to_numpy()
     assert np.all((k >= 10.0 - 1e-9) & (k <= 300.0 + 1e-9))  # decoded into VICES's range
-    assert {"delta_pos_0", "damping_ratio_5", "ee_pos_2", "n_hit", "reward"} <= set(trace)
+    assert {"delta_pos_0", "damping_ratio_5", "ee_pos_2", "n_hit", "reward",
+            "force_max"} <= set(trace)
     np.testing.assert_allclose(trace["reward"].sum(), table["return"].iloc[0])
+    # each step's peak contact force; the episode's peak is the largest of them
+    assert trace["force_max"].max() == pytest.approx(table["force_max"].iloc[0])
 
 
 @pytest.mark.parametrize("init", [True, False])

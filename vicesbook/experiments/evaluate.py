@@ -42,8 +42,8 @@ def _trace_row(env, episode: int, step: int, action: np.ndarray, ts) -> dict:
         row.update({f"ee_pos_{i}": float(v) for i, v in enumerate(ts.observation["ee_pos"])})
     if hasattr(task, "n_hit"):
         row["n_hit"] = int(task.n_hit)
-    if hasattr(task, "step_force_max"):
-        row["force_max"] = float(task.step_force_max)
+    if hasattr(task, "step_record"):  # the paper's tasks (a toy task has no meters)
+        row["force_max"] = task.step_record().force_max
     return row
 
 

@@ -147,7 +147,7 @@ def pressing_study(depths=(0.005, 0.01, 0.02, 0.04, 0.08), stiffness_z=(100.0, 3
                 wipe, paid = 0.0, {"lineage": 0.0, "excess": 0.0}
                 while not ts.last():
                     ts = env.step(scripted_policy(env, press_depth=depth, stiffness_z=kz))
-                    terms = env.task.last_reward_terms
+                    terms = env.task.step_record().reward_terms
                     wipe += terms.get("wipe", 0.0) + terms.get("complete", 0.0)
                     for form, value in force_penalties(
                             env.task.meters.forces[-env.task.controller.n_substeps:]).items():
