@@ -1,4 +1,4 @@
-"""The five further arms (issue 13, part 1): IIWA, UR5e (6 joints), Kinova3 (Gen3), Jaco, xArm7.
+"""The five further arms: IIWA, UR5e (6 joints), Kinova3 (Gen3), Jaco, xArm7.
 
 Each runs the physics checks of the Panda and Sawyer (torque motors, Lambda, Jacobian, gravity
 hold, step response, home tool frame) and each task's scripted solution; where a solution fails

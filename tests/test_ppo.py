@@ -281,7 +281,7 @@ def test_command_line_reports_bad_input_and_trains(tmp_path):
         assert not out.exists()  # nothing written before the input was validated
 
 
-# -- unbiased episode statistics (issue 11, "Statistics that do not lie") ---------------------
+# -- unbiased episode statistics ---------------------------------------------------------------
 EARLY_PPO = {"rollout_steps": 600, "epochs": 1, "minibatches": 1, "hidden": (4,),
              "norm_reward": False}
 

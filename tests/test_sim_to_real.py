@@ -1,4 +1,4 @@
-"""The sim-to-real proxy panda_real and the paper's 10-trial wiping protocol (issue 13, part 2)."""
+"""The sim-to-real proxy panda_real and the paper's 10-trial wiping protocol."""
 
 import numpy as np
 import pytest

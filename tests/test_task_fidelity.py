@@ -1,4 +1,4 @@
-"""Task fidelity (issue 9): the soft pad, wiping needs pressing, forces as the paper means them,
+"""Task fidelity: the soft pad, wiping needs pressing, forces as the paper means them,
 substep-resolved rewards, swept via-point checks, divergence penalties, joint observations."""
 
 import math

@@ -2,7 +2,7 @@
 trains over 2 workers, failures are reported instead of hanging.
 
 Each training here runs in a child process under a wall-clock timeout, so that a hang fails the
-test instead of stalling the suite (issue 11: the wiping image task with 2 workers sat in futex
+test instead of stalling the suite (the wiping image task with 2 workers once sat in futex
 waits for 500 s).
 """
 

@@ -13,7 +13,7 @@ Loops (see vicesbook.control.period):
 ``raw`` is ``mj_step`` x 25 of the same scene with the controls held at the last torque (no
 controller, no meters, no observations), from the state the measured run ended in. Prints the
 medians, ``compiled`` over ``reference`` and the cost over raw; writes
-data/benchmarks/task_loop.csv with the code version. Target (issue 10): door / vices within 2.5x
+data/benchmarks/task_loop.csv with the code version. Target: door / vices within 2.5x
 raw.
 """
 

@@ -5,7 +5,7 @@ Door and Wipe with its OSC controller (fixed and variable impedance), in one run
 
 robosuite runs in its own virtual environment (it needs mujoco==3.3.7) through
 ``robosuite_rate.py``. Prints the ratios; writes data/benchmarks/tasks_vs_robosuite.csv.
-Targets (issue 3): >= 8x robosuite without camera, >= 20x with the 48x48 camera.
+Targets: >= 8x robosuite without camera, >= 20x with the 48x48 camera.
 """
 
 from __future__ import annotations

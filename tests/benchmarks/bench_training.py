@@ -7,7 +7,7 @@ environments itself (``VecEnv(learner_steps=True)``): ``0`` in-process, ``2`` tw
 the learner (three busy processes), ``1+`` one worker and the learner (two). For each layout,
 interleaved over the repeats so that machine noise hits all alike, it measures (1) env-only
 samples/s: the same VecEnv stepped with random actions and no learner, and (2) PPO training
-samples/s (collection + update) on it. Targets (issue 10): training >= 1,500 samples/s on door /
+samples/s (collection + update) on it. Targets: training >= 1,500 samples/s on door /
 vices with 2 cores, and >= 85 % of env-only. Writes data/benchmarks/training.csv.
 """
 

@@ -154,30 +154,9 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
     rows, traces, forces = [], [], []
     try:
         for i in range(trials):
-            env.random_state.seed(seed + i)  # the stream numpy.random.RandomState(seed + i) gives
-            ts = env.reset()
-            total, step, steps = 0.0, 0, []
-            while not ts.last():
-                ts = env.step(policy(ts.observation))
-                total += float(ts.reward)
-                step += 1
-                record = task.step_record()
-                pad = record.ee_pos[-1]
-                net = task.contact_net_force()
-                steps.append({"step": step, "time": env.physics.time(),
-                              "height": float(env.physics.bind(task.arm.ee_site).xpos[2]
-                                              - task.table_height),
-                              "force_x": float(net[0]), "force_y": float(net[1]),
-                              "force_z": float(net[2]), "force_max": record.force_max,
-                              "wiped_fraction": float(task.wiped.mean()),
-                              "pad_x": float(pad[0]), "pad_y": float(pad[1])})
-            summary = task.episode_summary()
-            wiped = float(task.wiped.mean())
-            rows.append({**summary, "trial": i, "seed": seed + i, "wiped_fraction": wiped,
-                         "success": bool(wiped > success_fraction),  # not the meters' fraction
-                         "safety_stop": bool(summary.get("safety_stops", 0)), "steps": step,
-                         "return": total})
-            traces.append(pd.DataFrame(steps))
+            row, trace = _trial(env, policy, i, seed + i, success_fraction)
+            rows.append(row)
+            traces.append(trace)
             forces.append(task.meters.forces.copy())
     finally:
         close_renderers = getattr(task, "close_renderers", None)
@@ -195,6 +174,37 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
     return SimToRealResult(successes=int(table["success"].sum()),
                            safety_stops=int(table["safety_stop"].sum()), trials=table,
                            traces=traces, forces=forces, settings=settings)
+
+
+def _trial(env, policy, trial: int, seed: int, success_fraction: float
+           ) -> tuple[dict, pd.DataFrame]:
+    """Trial ``trial`` of the protocol, on stain seed ``seed``: its summary row and its per-step trace
+    (height above the table, net contact force, the step's peak force, wiped fraction, pad
+    position)."""
+    task = env.task
+    env.random_state.seed(seed)  # the stream numpy.random.RandomState(seed) gives
+    ts = env.reset()
+    total, step, steps = 0.0, 0, []
+    while not ts.last():
+        ts = env.step(policy(ts.observation))
+        total += float(ts.reward)
+        step += 1
+        record = task.step_record()
+        pad = record.ee_pos[-1]
+        net = task.contact_net_force()
+        steps.append({"step": step, "time": env.physics.time(),
+                      "height": float(env.physics.bind(task.arm.ee_site).xpos[2]
+                                      - task.table_height),
+                      "force_x": float(net[0]), "force_y": float(net[1]),
+                      "force_z": float(net[2]), "force_max": record.force_max,
+                      "wiped_fraction": float(task.wiped.mean()),
+                      "pad_x": float(pad[0]), "pad_y": float(pad[1])})
+    summary = task.episode_summary()
+    wiped = float(task.wiped.mean())
+    row = {**summary, "trial": trial, "seed": seed, "wiped_fraction": wiped,
+           "success": bool(wiped > success_fraction),  # not the meters' fraction
+           "safety_stop": bool(summary.get("safety_stops", 0)), "steps": step, "return": total}
+    return row, pd.DataFrame(steps)
 
 
 # claim 11's study (plan.toml [tranche2.sim_to_real]): which phase holds each preset's runs
