@@ -152,3 +152,24 @@ def test_no_module_is_longer_than_about_600_lines(limit):
     long = {name: n for name, path in modules().items()
             if (n := len(path.read_text().splitlines())) > limit}
     assert long == {}
+
+
+def _body_lines(fn: ast.FunctionDef) -> int:
+    body = fn.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        body = body[1:]  # the docstring does not count
+    return body[-1].end_lineno - body[0].lineno + 1 if body else 0
+
+
+def test_no_function_body_is_longer_than_about_60_lines():
+    """Except the flat numba kernels (``cached_njit``), whose loops must stay in one function for
+    the compiler and whose arguments come packed in tuples."""
+    long = {}
+    for name, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                kernel = any(ast.unparse(d) == "cached_njit" for d in node.decorator_list)
+                if not kernel and (n := _body_lines(node)) > 60:
+                    long[f"{name}.{node.name}"] = n
+    assert long == {}

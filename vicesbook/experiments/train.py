@@ -165,6 +165,30 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
         lock.close()
 
 
+def _run_meta(spec, config, ckpt) -> dict:
+    """``config.json``: the environment spec, the PPO config, the code and software versions,
+    every field of the task settings the run trains under, and the run it branched from."""
+    meta = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
+            "code_version": code_version(), "software": software()}
+    if spec.task in SETTINGS_CLASSES:
+        meta["task_settings"] = resolve_settings(spec.task,
+                                                 spec.options.get("settings")).to_dict()
+    if ckpt is not None and "branched_from" in ckpt:
+        meta["branched_from"] = ckpt["branched_from"]
+    return meta
+
+
+def _checkpoint(spec, config, learner, rows, env, meta) -> dict:
+    """The checkpoint after an iteration: the learner's state and the rows so far."""
+    state = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
+             "learner": learner.state_dict(), "rows": rows, "obs_dim": env.obs_dim,
+             "act_dim": env.act_dim, "image_shape": env.image_shape,
+             "code_version": meta["code_version"]}
+    if "branched_from" in meta:
+        state["branched_from"] = meta["branched_from"]
+    return state
+
+
 def _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progress,
                   stop_after_iterations, deadline, iteration_seconds, start_method):
     task, robot, action_space, seed = spec.task, spec.robot, spec.action_space, config.seed
@@ -174,12 +198,7 @@ def _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progres
     # before they fork); bad task names or options raise ValueError here
     env = VecEnv(spec, config.num_envs, workers, start_method=start_method)
     try:
-        meta = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
-                "code_version": code_version(), "software": software()}
-        if task in SETTINGS_CLASSES:  # every field of the task settings the run trains under
-            meta["task_settings"] = resolve_settings(task, spec.options.get("settings")).to_dict()
-        if ckpt is not None and "branched_from" in ckpt:
-            meta["branched_from"] = ckpt["branched_from"]
+        meta = _run_meta(spec, config, ckpt)
         atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2, default=str).encode())
         learner = PPO(config, env, env.episode_steps)
         if ckpt is not None:
@@ -201,13 +220,7 @@ def _train_locked(spec, config, out, ckpt, rows, workers, progress, show_progres
             row.update({"task": task, "robot": robot, "action_space": action_space, "seed": seed,
                         "code_version": meta["code_version"]})
             rows.append(row)
-            state = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
-                     "learner": learner.state_dict(), "rows": rows, "obs_dim": env.obs_dim,
-                     "act_dim": env.act_dim, "image_shape": env.image_shape,
-                     "code_version": meta["code_version"]}
-            if "branched_from" in meta:
-                state["branched_from"] = meta["branched_from"]
-            atomic_torch_save(state, ckpt_path)
+            atomic_torch_save(_checkpoint(spec, config, learner, rows, env, meta), ckpt_path)
             atomic_write_bytes(metrics_path, pd.DataFrame(rows).to_csv(index=False).encode())
             bar.update(learner.batch)
             bar.set_postfix(ret=f"{row['episode/return']:.1f}",
