@@ -27,7 +27,8 @@ from typing import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from vicesbook.experiments.campaign import CAMPAIGN_DIR, Plan, bootstrap_ci, load_plan
+from vicesbook.experiments.campaign import CAMPAIGN_DIR, Plan, load_plan
+from vicesbook.experiments.stats import bootstrap_ci
 
 SPACES = ("joint_torque", "joint_velocity", "joint_position", "joint_impedance",
           "ee_low", "ee_medium", "ee_high", "vices")  # the paper's order; labels of every plot

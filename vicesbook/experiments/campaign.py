@@ -63,6 +63,7 @@ import pandas as pd
 
 from vicesbook.experiments.provenance import code_version, software
 from vicesbook.experiments.rundir import atomic_write_text, read_json
+from vicesbook.experiments.stats import bootstrap_ci, bootstrap_diff_ci
 from vicesbook.glstate import agent_render_environment
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -1023,24 +1024,6 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
 
 
 # -- findings ---------------------------------------------------------------------------------
-def bootstrap_ci(values, confidence: float = 0.95, samples: int = 10_000,
-                 seed: int = 0) -> tuple[float, float, float, int]:
-    """Mean and percentile-bootstrap CI of the mean over ``values`` (NaN dropped):
-    ``(mean, low, high, n)``; NaNs for n = 0, the value itself for n = 1."""
-    x = np.asarray([v for v in values if v is not None and not np.isnan(v)], dtype=float)
-    n = x.size
-    if n == 0:
-        return math.nan, math.nan, math.nan, 0
-    if n == 1 or np.all(x == x[0]):
-        return float(x.mean()), float(x[0] if n == 1 else x.mean()), float(
-            x[0] if n == 1 else x.mean()), n
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, n, size=(samples, n))].mean(axis=1)
-    alpha = (1.0 - confidence) / 2.0
-    return (float(x.mean()), float(np.quantile(means, alpha)),
-            float(np.quantile(means, 1.0 - alpha)), n)
-
-
 class _Data:
     """Per-run inputs of the statistics, loaded once. The statistics read the runs of
     ``seeds`` only (default: the plan's tranche-1 seeds, ``[defaults] seeds``), so that later
@@ -1345,25 +1328,6 @@ def findings(plan: Plan | None = None, data: _Data | None = None
         subset=["claim", "statistic", "phase", "task", "action_space", "robot", "column",
                 "level"]) if value_rows else pd.DataFrame()
     return pd.DataFrame(claim_rows), values
-
-
-def bootstrap_diff_ci(base, other, confidence: float = 0.95, samples: int = 10_000,
-                      seed: int = 0) -> tuple[float, float, float]:
-    """``mean(other) - mean(base)`` and its percentile-bootstrap CI, the two groups resampled
-    independently (``other``'s draws first, with :func:`bootstrap_ci`'s generator, so against
-    a constant ``base`` the interval is ``other``'s own, shifted). NaN dropped; NaNs when a
-    group is empty or holds an infinite value (a run that never reached a level)."""
-    a, b = (np.asarray([v for v in g if v is not None and not np.isnan(v)], dtype=float)
-            for g in (base, other))
-    if a.size == 0 or b.size == 0 or not (np.isfinite(a).all() and np.isfinite(b).all()):
-        return math.nan, math.nan, math.nan
-    diff = float(b.mean() - a.mean())
-    rng = np.random.default_rng(seed)
-    means_b = b[rng.integers(0, b.size, size=(samples, b.size))].mean(axis=1)
-    means_a = a[rng.integers(0, a.size, size=(samples, a.size))].mean(axis=1)
-    alpha = (1.0 - confidence) / 2.0
-    d = means_b - means_a
-    return diff, float(np.quantile(d, alpha)), float(np.quantile(d, 1.0 - alpha))
 
 
 # The ablation's statistics: (statistic, arm). steps_to_level takes its column, level and window
