@@ -8,8 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vicesbook.experiments import analysis
-from vicesbook.experiments.campaign import PLAN_PATH, load_plan, regenerate_tables
+from vicesbook.campaign import analysis, plots
+from vicesbook.campaign.plan import load_plan, plan_path
+from vicesbook.campaign.regenerate import regenerate_tables
 
 
 def _curves(values_per_seed, task="door", space="vices", phase="phase1", step=100):
@@ -139,7 +140,7 @@ def test_overlay_stiffness_bar_heights():
 
 def _campaign_copy(tmp_path, runs):
     """A campaign folder with the real plan and fake run directories {run_id: metrics rows}."""
-    shutil.copy(PLAN_PATH, tmp_path / "plan.toml")
+    shutil.copy(plan_path(), tmp_path / "plan.toml")
     for run_id, values in runs.items():
         phase, task, space, seed = run_id.split("/")
         d = tmp_path / "runs" / phase / task / space / seed
@@ -231,7 +232,7 @@ def test_plot_findings_draws_one_panel_per_claim_and_says_when_there_is_no_data(
                            "action_space": ["vices", "ee_low", "vices"], "robot": "panda",
                            "mean": [0.98, 0.2, 0.5], "ci_low": [0.96, 0.1, 0.4],
                            "ci_high": [1.0, 0.3, 0.6], "n": [3, 3, 3]})
-    fig = analysis.plot_findings(claims, values, columns=2)
+    fig = plots.plot_findings(claims, values, columns=2)
     shown = [ax for ax in fig.axes if ax.get_visible()]
     assert len(shown) == 3
     assert [len(ax.patches) for ax in shown] == [2, 0, 1]
@@ -239,7 +240,7 @@ def test_plot_findings_draws_one_panel_per_claim_and_says_when_there_is_no_data(
     assert shown[1].get_title() == "claim 2: insufficient data"  # no verdict so far either
     # a claim short of seeds that leans one way says so under its verdict
     leaning = claims.assign(provisional=["reproduced", "not reproduced", "not reproduced"])
-    fig = analysis.plot_findings(leaning, values, columns=2)
+    fig = plots.plot_findings(leaning, values, columns=2)
     assert [ax.get_title() for ax in fig.axes if ax.get_visible()] == [
         "claim 1: reproduced", "claim 2: insufficient data\n(so far: not reproduced)",
         "claim 3: not reproduced"]
@@ -260,7 +261,7 @@ def test_plot_ablation_draws_both_profiles_at_their_means_and_cis_and_marks_neve
          "base_ci_high": 3e5, "base_n": 3, "ablation_mean": math.inf,
          "ablation_ci_low": math.nan, "ablation_ci_high": math.nan, "ablation_n": 2,
          "diff_mean": math.nan, "diff_ci_low": math.nan, "diff_ci_high": math.nan}])
-    fig = analysis.plot_ablation(table)
+    fig = plots.plot_ablation(table)
     success, steps = fig.axes
     bars = [(c[0].get_xydata().tolist(), c[2][0].get_segments()[0].tolist())
             for c in success.containers]
@@ -274,4 +275,4 @@ def test_plot_ablation_draws_both_profiles_at_their_means_and_cis_and_marks_neve
     assert [t.get_text() for t in steps.texts] == ["never"]
     assert steps.get_title() == "steps to level\ndifference -\n"
     with pytest.raises(ValueError, match="ablation table is empty"):
-        analysis.plot_ablation(pd.DataFrame())
+        plots.plot_ablation(pd.DataFrame())

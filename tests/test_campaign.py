@@ -9,12 +9,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vicesbook.experiments import campaign
-from vicesbook.experiments.campaign import (PLAN_PATH, _report_number, ablation,
-                                            bootstrap_ci, bootstrap_diff_ci, evaluate_condition,
-                                            execute_item, findings, findings_report, gate,
-                                            load_plan, regenerate_tables, run_campaign,
-                                            status_summary, status_table, work_items)
+from vicesbook.campaign.execute import execute_item
+from vicesbook.campaign.findings import _Data, _task_level, ablation, evaluate_condition, findings
+from vicesbook.campaign.plan import load_plan, plan_path, training_items, work_items
+from vicesbook.campaign.regenerate import regenerate_tables
+from vicesbook.campaign.report import (_report_cell, _report_number, findings_report,
+                                       later_sections)
+from vicesbook.campaign.rules import gate, gate_spec
+from vicesbook.campaign.scheduler import run_campaign
+from vicesbook.campaign.status import (format_status, status_summary, status_table,
+                                       wall_clock_hours)
+from vicesbook.experiments.stats import bootstrap_ci, bootstrap_diff_ci
 from vicesbook.experiments.rundir import load_checkpoint
 from vicesbook.experiments.train import train
 
@@ -46,7 +51,7 @@ bootstrap_samples = 1000
 
 
 def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
-    plan = load_plan(PLAN_PATH)
+    plan = load_plan(plan_path())
     items = work_items(plan)
     every = [it for it in items if it.kind != "eval"]
     trains = [it for it in every if it.seed in plan.seeds  # tranche 1: seeds 0-2
@@ -95,14 +100,14 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
     assert wipe[0].task_options == {"settings": "lineage", "observation": "image"}
     p2 = next(t for t in state if t.phase == "lineage_phase2")
     assert p2.kind == "continue" and p2.task_options["energy_penalty"] == 7.5
-    assert campaign.gate_spec(plan, wipe[1])["run"] == "lineage_phase1/wiping/vices/s0"
-    assert campaign.gate_spec(plan, wipe[0])["run"] == "phase1/wiping/vices/s0"  # tranche 1's
+    assert gate_spec(plan, wipe[1])["run"] == "lineage_phase1/wiping/vices/s0"
+    assert gate_spec(plan, wipe[0])["run"] == "phase1/wiping/vices/s0"  # tranche 1's
     assert [t.id for t in every[-16:]] == [f"phase1/wiping/{sp}/s{seed}" for seed in (3, 4)
                                            for sp in plan.data["phase1"]["action_spaces"]]
 
 
 def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
-    plan = load_plan(PLAN_PATH, root=tmp_path)
+    plan = load_plan(plan_path(), root=tmp_path)
     claims, values = findings(plan)
     assert list(claims["claim"]) == list(range(1, 11))
     assert set(claims["verdict"]) == {"insufficient data"}
@@ -355,7 +360,7 @@ spaces = ["vices"]
     # lines say which code wrote them (a column of it rewrote every row at every commit)
     tables = ["runs", "curves", "evaluations", "findings", "findings_values", "ablation"]
     csvs = {n: (plan.root / f"{n}.csv").read_bytes() for n in tables}
-    monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab")
+    monkeypatch.setattr("vicesbook.campaign.tables.code_version", lambda: "0123456789ab")
     regenerate_tables(plan)
     assert {n: (plan.root / f"{n}.csv").read_bytes() for n in tables} == csvs
     assert not any(b"tables_code_version" in text for text in csvs.values())
@@ -482,12 +487,12 @@ def test_phase2_verdicts_count_only_the_seeds_that_learned(tmp_path):
 def test_campaign_findings_prints_the_report(tmp_path, capsys):
     from vicesbook.__main__ import main
 
-    plan = load_plan(PLAN_PATH, root=tmp_path)
+    plan = load_plan(plan_path(), root=tmp_path)
     assert main(["campaign", "findings", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     claims, values = findings(plan)
     assert out == findings_report(plan, claims, values, ablation(plan),
-                                  campaign.later_sections(plan, campaign._Data(plan), claims)[0])
+                                  later_sections(plan, _Data(plan), claims)[0])
     tranche1, tranche2 = out.split("## Tranche 2: the revised rules")
     assert tranche1.count("| insufficient data | insufficient data |") == 10  # and so far too
     # tranche 2: every claim on every column, with no data yet
@@ -505,15 +510,15 @@ def test_campaign_findings_prints_the_report(tmp_path, capsys):
     assert _report_number(354_000, steps=True) == "354k"
     assert _report_number(300, steps=True) == "300"  # below 1000: not "0k"
     # a seed that never reached the level makes the mean inf: "never", no interval of infs
-    assert campaign._report_cell(math.inf, 2e5, math.nan, 3, steps=True) == "never n=3"
-    assert campaign._report_cell(2e5, 1e5, 3e5, 3, steps=True) == "200k [100k, 300k] n=3"
-    assert campaign._report_cell(0.5, 0.5, 0.5, 1) == "0.5 n=1"
+    assert _report_cell(math.inf, 2e5, math.nan, 3, steps=True) == "never n=3"
+    assert _report_cell(2e5, 1e5, 3e5, 3, steps=True) == "200k [100k, 300k] n=3"
+    assert _report_cell(0.5, 0.5, 0.5, 1) == "0.5 n=1"
     assert _report_number(float("inf"), steps=True) == "never"
     assert _report_number(1234.5) == "1234" and _report_number(999.6) == "1000"
 
 
 def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(tmp_path):
-    plan = load_plan(PLAN_PATH, root=tmp_path)
+    plan = load_plan(plan_path(), root=tmp_path)
     trains = [it for it in work_items(plan) if it.kind != "eval"]
     assert trains[0].id == "phase1/wiping/vices/s0"  # the wiping proof first
     others = [it for it in trains if it.task == "wiping" and it.id != trains[0].id]
@@ -625,22 +630,22 @@ def test_kill_9_of_the_campaign_stops_its_items_and_the_next_run_resumes_exactly
 
 def test_campaign_run_refuses_uncommitted_code_unless_allowed(tmp_path, monkeypatch, capsys):
     from vicesbook.__main__ import main
-    from vicesbook.experiments import campaign
+    from vicesbook.campaign import cli
 
     plan = _plan(tmp_path, TOY_BODY.format(steps=200), seeds="[0]")
     argv = ["campaign", "run", "--hours", "0.01", "--plan", str(plan.path)]
-    monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab+dirty")
+    monkeypatch.setattr(cli, "code_version", lambda: "0123456789ab+dirty")
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "uncommitted code changes (code version 0123456789ab+dirty)" in err
     assert "--allow-dirty" in err and not plan.runs_dir.exists()  # nothing started
-    assert campaign.require_committed_code(allow_dirty=True) == "0123456789ab+dirty"
-    monkeypatch.setattr(campaign, "code_version", lambda: "0123456789ab")
-    assert campaign.require_committed_code() == "0123456789ab"
+    assert cli.require_committed_code(allow_dirty=True) == "0123456789ab+dirty"
+    monkeypatch.setattr(cli, "code_version", lambda: "0123456789ab")
+    assert cli.require_committed_code() == "0123456789ab"
 
 
 def test_joint_space_policies_skip_arms_with_another_number_of_joints(tmp_path):
-    plan = load_plan(PLAN_PATH, root=tmp_path)
+    plan = load_plan(plan_path(), root=tmp_path)
     table = status_table(plan).set_index("item")
     ur5e = table.loc["eval:phase1/path_following/joint_torque/s0:ur5e"]  # 6 joints, Panda 7
     assert ur5e["state"] == "skipped" and "6-joint ur5e" in ur5e["note"]
@@ -672,7 +677,7 @@ phases = ["phase1"]
 def test_a_tasks_rate_is_read_from_its_latest_runs(tmp_path):
     """The ETA's samples/s: the median over the task's last RECENT_RUNS runs in the plan's order
     (the order they ran in), not over every run: the code got faster while they ran."""
-    from vicesbook.experiments.campaign import RECENT_RUNS, measured_rates, training_items
+    from vicesbook.campaign.status import RECENT_RUNS, measured_rates
     body = TOY_BODY.format(steps=1000).replace('action_spaces = ["vices"]',
                                                'action_spaces = ["vices", "ee_low", "ee_medium"]')
     plan = _plan(tmp_path, body, seeds="[0, 1]")
@@ -747,11 +752,11 @@ def test_the_ablation_compares_the_two_profiles_seed_for_seed(tmp_path):
         assert execute_item(plan, item.id) == "done", item.id
     # the real plan's levels: door claim 4's 0.9, wiping claim 7's 0.5 (past claim 8's "any"
     # condition, whose statistics sit in "of"); path following has none in phase 1
-    real = load_plan(PLAN_PATH)
-    assert campaign._task_level(real, "door", "phase1")["level"] == 0.9
-    assert campaign._task_level(real, "wiping", "phase1") == {
+    real = load_plan(plan_path())
+    assert _task_level(real, "door", "phase1")["level"] == 0.9
+    assert _task_level(real, "wiping", "phase1") == {
         "column": "episode/success", "level": 0.5, "window": 5}
-    assert campaign._task_level(real, "path_following", "phase1") is None
+    assert _task_level(real, "path_following", "phase1") is None
     # one ablation run's Panda returns raised by 1: which side is which shows in the numbers
     shifted = plan.runs_dir / "ablation/toy/vices/s0/eval_panda.csv"
     episodes = pd.read_csv(shifted)
@@ -814,27 +819,27 @@ def test_the_wall_clock_eta_waits_for_the_longest_run_and_its_evaluations():
         row("eval:f:panda", "eval", "blocked", 0.5, "f")])  # its run failed: never starts
     # two slots: eval:d and a start at 0; b at 0.01, c at 0.16; a ends at 1.6 and its two
     # evaluations run side by side until 1.63, while the work is (1.6 + 0.3 + 0.07 + 0.5) / 2
-    assert campaign.wall_clock_hours(table, parallel=2) == pytest.approx(1.63)
-    assert campaign.wall_clock_hours(table, parallel=1) == pytest.approx(1.6 + 0.3 + 0.07)
+    assert wall_clock_hours(table, parallel=2) == pytest.approx(1.63)
+    assert wall_clock_hours(table, parallel=1) == pytest.approx(1.6 + 0.3 + 0.07)
     done = table.assign(state="done")
-    assert campaign.wall_clock_hours(done, parallel=2) == 0.0
+    assert wall_clock_hours(done, parallel=2) == 0.0
     # trainings first (order.evaluations_first = false): eval:d waits until b and c are
     # running, so with one slot it goes after c, and the total is the same work
-    assert campaign.wall_clock_hours(table, 1, evaluations_first=False) == pytest.approx(1.97)
+    assert wall_clock_hours(table, 1, evaluations_first=False) == pytest.approx(1.97)
     # what runs now keeps its slot: b running with 1.0 h left, three pending 0.3 h evaluations
     now = pd.DataFrame([row("d", "train", "done", 0.0), row("b", "train", "running", 1.0),
                         *(row(f"eval:d:{r}", "eval", "pending", 0.3, "d") for r in "xyz")])
-    assert campaign.wall_clock_hours(now, parallel=2) == pytest.approx(1.0)
+    assert wall_clock_hours(now, parallel=2) == pytest.approx(1.0)
     # a run held by a gate waits for the proof; one whose proof is done but failed the gate
     # (blocked although its prerequisite is done) never starts
     gated = pd.DataFrame([row("proof", "train", "partial", 0.5),
                           row("g", "train", "blocked", 0.2, "proof")])
-    assert campaign.wall_clock_hours(gated, parallel=2) == pytest.approx(0.7)
+    assert wall_clock_hours(gated, parallel=2) == pytest.approx(0.7)
     failed_gate = pd.DataFrame([row("proof", "train", "done", 0.0),
                                 row("g", "train", "blocked", 0.2, "proof")])
-    assert campaign.wall_clock_hours(failed_gate, parallel=2) == 0.0
-    text = campaign.format_status(table.assign(phase="phase1", task="toy", env_steps=0,
-                                               env_steps_planned=0), parallel=2)
+    assert wall_clock_hours(failed_gate, parallel=2) == 0.0
+    text = format_status(table.assign(phase="phase1", task="toy", env_steps=0,
+                                      env_steps_planned=0), parallel=2)
     assert "ETA: 1.6 h of wall clock at 2 run(s) at a time, 2.5 h of remaining work" in text
 
 
@@ -858,8 +863,8 @@ seeds = [1]
     # tranche 1's rule reads seed 0 only, however many seeds later arms add
     values = findings(plan)[1]
     assert set(values["seeds"].astype(str)) == {"0"}
-    assert campaign._Data(plan, seeds=[0, 1]).eval_runs(
+    assert _Data(plan, seeds=[0, 1]).eval_runs(
         "phase2", "toy_early_end", "vices", "panda").keys() == {0, 1}
     with pytest.raises(ValueError, match="unknown phase.*phase9"):
-        campaign.training_items(_plan(tmp_path / "bad", PHASE2_BODY.format(
+        training_items(_plan(tmp_path / "bad", PHASE2_BODY.format(
             need=0.5, claim=PHASE2_CLAIM) + arm.replace('"phase2"]', '"phase9"]'), seeds="[0]"))

@@ -1,5 +1,5 @@
 """The campaign on a real two-node Ray cluster whose nodes share no run directory
-(vicesbook.experiments.cluster): results reach the driver's data root, and an item whose node
+(vicesbook.campaign.cluster): results reach the driver's data root, and an item whose node
 dies mid-run resumes from its last checkpoint on the other node, with the metrics of an
 uninterrupted run."""
 
@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from vicesbook.experiments.cluster import pack, scan, unpack
+from vicesbook.campaign.cluster import pack, scan, unpack
 from vicesbook.experiments.rundir import load_checkpoint
 from vicesbook.experiments.train import train
 

@@ -144,7 +144,7 @@ def test_resume_reproduces_the_uninterrupted_table(tmp_path):
 
 def test_a_run_resumed_on_newer_code_keeps_each_iterations_code_version(tmp_path,
                                                                          monkeypatch):
-    from vicesbook.experiments.campaign import _row_versions
+    from vicesbook.campaign.tables import _row_versions
 
     monkeypatch.setattr(train_module, "code_version", lambda: "aaaa")
     _toy(tmp_path, "v", steps=3000, stop_after_iterations=6)

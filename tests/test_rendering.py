@@ -271,7 +271,7 @@ def test_campaign_items_start_with_the_agent_render_environment(tmp_path, monkey
     import sys
     import time
 
-    from vicesbook.experiments.campaign import _run_subprocess
+    from vicesbook.campaign.execute import _run_subprocess
     cmd = [sys.executable, "-c", "import os; print('LP=' + os.environ['LP_NUM_THREADS'])"]
     monkeypatch.delenv("LP_NUM_THREADS", raising=False)
     code, _ = _run_subprocess(cmd, str(tmp_path / "a.log"), time.time() + 60)

@@ -8,8 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vicesbook.experiments import reanalysis, revised
-from vicesbook.experiments.campaign import PLAN_PATH, _Data, load_plan
+from vicesbook.campaign import reanalysis, revised
+from vicesbook.campaign.findings import _Data
+from vicesbook.campaign.plan import load_plan, plan_path
 from vicesbook.experiments.stats import t_interval, welch_interval
 
 
@@ -90,7 +91,7 @@ def test_unsafe_zero_follows_from_the_record_exactly_as_a_rerun_under_the_field(
     limit; re-scored from its record and re-run under unsafe_success=zero, the same zeros."""
     from vicesbook.experiments.evaluate import evaluate
     from vicesbook.tasks.settings import PRESETS
-    plan = load_plan(PLAN_PATH)
+    plan = load_plan(plan_path())
     run = plan.runs_dir / "phase1" / "door" / "joint_torque" / "s0"
     episodes = 5
     settings = PRESETS["door"]["paper_text"].replace(unsafe_success="zero").to_dict()
@@ -115,7 +116,7 @@ def test_unsafe_zero_follows_from_the_record_exactly_as_a_rerun_under_the_field(
 
 
 def test_revised_findings_and_report_on_the_committed_runs():
-    plan = load_plan(PLAN_PATH)
+    plan = load_plan(plan_path())
     data = _Data(plan)
     claims, values = revised.revised_findings(plan, data)
     assert set(claims["column"]) == {c["name"] for c in plan.data["tranche2"]["columns"]}

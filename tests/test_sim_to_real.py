@@ -202,11 +202,11 @@ def test_claim_11s_study_runs_both_registered_stop_rules_on_the_best_run(tiny_po
 
     import pandas as pd
 
-    from vicesbook.experiments.campaign import PLAN_PATH, load_plan
+    from vicesbook.campaign.plan import load_plan, plan_path
     from vicesbook.experiments.sim_to_real import (best_wiping_run, stop_rule_lines,
                                                    stop_rule_study)
 
-    plan = load_plan(PLAN_PATH, root=tmp_path)
+    plan = load_plan(plan_path(), root=tmp_path)
     spec = plan.data["tranche2"]["sim_to_real"]
     assert [r["name"] for r in spec["stop_rules"]] == ["sample", "filtered"]
     plan.data["tranche2"]["sim_to_real"] = {**spec, "trials": 2}

@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--profile", choices=profiles, default=None,
                    help="controller profile of every run (default paper)")
 
-    from vicesbook.experiments.campaign import add_arguments as add_campaign
+    from vicesbook.campaign.cli import add_arguments as add_campaign
     add_campaign(sub)
 
     args = parser.parse_args(argv)
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.csv:
                 table.to_csv(args.csv, index=False)
         elif args.command == "campaign":
-            from vicesbook.experiments.campaign import main as campaign_main
+            from vicesbook.campaign.cli import main as campaign_main
             return campaign_main(args)
         else:
             from vicesbook.experiments.sweep import sweep_from_args

@@ -25,7 +25,7 @@ def portable_path(path: str | Path) -> str:
 def code_version() -> str:
     """``git`` commit of the vicesbook checkout (``+dirty`` with uncommitted changes outside
     ``data/``), or the package version when not run from a git checkout. A copy of the code
-    shipped without its git history (a Ray worker node's, :mod:`vicesbook.experiments.cluster`)
+    shipped without its git history (a Ray worker node's, :mod:`vicesbook.campaign.cluster`)
     gets the driver's version through ``VICESBOOK_CODE_VERSION``."""
     if os.environ.get("VICESBOOK_CODE_VERSION"):
         return os.environ["VICESBOOK_CODE_VERSION"]

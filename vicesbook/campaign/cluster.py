@@ -39,6 +39,9 @@ import threading
 import time
 from pathlib import Path
 
+from vicesbook.campaign.execute import _item_command, _run_subprocess
+from vicesbook.campaign.plan import _source_item, load_plan, work_items
+
 SNAPSHOT_SECONDS = 30.0  # how often a running item sends its changed files to the driver
 MAX_LOST = 3  # lost attempts (a node died) before an item is recorded as failed
 LAST = ("done.json", "skipped.json")  # written last: they mark a run or item as finished
@@ -102,12 +105,10 @@ def unpack(data: bytes, root: Path) -> list[str]:
 def item_folders(plan, item) -> list[str]:
     """The folders (relative to the plan's root) that ``item`` reads and writes: its run
     directory, and the run a continued phase starts from, until it has started."""
-    from vicesbook.experiments import campaign
-
     run_dir = item.run_dir(plan)
     folders = [run_dir]
     if item.kind == "continue" and not (run_dir / "checkpoint.pt").exists():
-        folders.append(campaign._source_item(plan, item).run_dir(plan))
+        folders.append(_source_item(plan, item).run_dir(plan))
     return [f.relative_to(plan.root).as_posix() for f in folders]
 
 
@@ -132,7 +133,6 @@ def remote_item(item_id: str, plan_name: str, plan_text: str, folders: list[str]
     Yields ``("start", node, scratch, module)``, then ``("files", tar bytes)`` whenever files
     of the item's folders changed, then ``("end", exit code, last error line, log text)``."""
     import vicesbook
-    from vicesbook.experiments import campaign
 
     mine = _versions()
     if mine != versions:
@@ -153,16 +153,16 @@ def remote_item(item_id: str, plan_name: str, plan_text: str, folders: list[str]
         unpack(inputs, root)
         module = Path(vicesbook.__file__).resolve().parent
         yield ("start", _node_name(), str(scratch), str(module))
-        plan = campaign.load_plan(root / plan_name, root)
-        item = next(it for it in campaign.work_items(plan) if it.id == item_id)
+        plan = load_plan(root / plan_name, root)
+        item = next(it for it in work_items(plan) if it.id == item_id)
         seen = scan(root, folders)
         env = {"VICESBOOK_CODE_VERSION": code_version,
                "PYTHONPATH": os.pathsep.join([str(module.parent)] + [
                    p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
         result = {}
         log = scratch / "item.log"
-        runner = threading.Thread(target=lambda: result.update(rc=campaign._run_subprocess(
-            campaign._item_command(plan, item, deadline), str(log), kill_at, env)))
+        runner = threading.Thread(target=lambda: result.update(rc=_run_subprocess(
+            _item_command(plan, item, deadline), str(log), kill_at, env)))
         runner.start()
         while True:
             runner.join(timeout=snapshot_seconds)

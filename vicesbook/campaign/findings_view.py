@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vicesbook.experiments.campaign import CAMPAIGN_DIR, load_plan
+from vicesbook.campaign.plan import load_plan
+from vicesbook.paths import campaign_dir
 
 LATER_TABLES = ("tranche2_findings", "tranche2_values", "reanalysis", "reanalysis_verdicts")
 SPACE_LABELS = {"joint_torque": "joint torque", "joint_velocity": "joint velocity",
@@ -47,17 +48,18 @@ def load_findings(root: str | Path | None = None) -> Findings:
     """The findings tables of the campaign folder (``data/campaign``, or
     ``VICESBOOK_CAMPAIGN``): read as ``campaign tables`` wrote them, or computed from the runs
     where a table is missing."""
-    root = Path(root or os.environ.get("VICESBOOK_CAMPAIGN") or CAMPAIGN_DIR)
+    root = Path(root or os.environ.get("VICESBOOK_CAMPAIGN") or campaign_dir())
     plan = load_plan(root / "plan.toml", root)
     read = {}
     for name in ("findings", "findings_values", *LATER_TABLES):
         path = root / f"{name}.csv"
         read[name] = pd.read_csv(path) if path.exists() and path.stat().st_size else None
     if any(v is None for v in read.values()):
-        from vicesbook.experiments import campaign
-        data = campaign._Data(plan)
-        claims, values = campaign.findings(plan, data)
-        _, later = campaign.later_sections(plan, data, claims)
+        from vicesbook.campaign.findings import _Data, findings
+        from vicesbook.campaign.report import later_sections
+        data = _Data(plan)
+        claims, values = findings(plan, data)
+        _, later = later_sections(plan, data, claims)
         read = {"findings": claims, "findings_values": values, **later}
     return Findings(plan, read["findings"], read["findings_values"], read["tranche2_findings"],
                     read["tranche2_values"], read["reanalysis"], read["reanalysis_verdicts"])

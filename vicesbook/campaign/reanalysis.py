@@ -14,7 +14,7 @@ They are written as their own table (``data/campaign/reanalysis.csv`` and
   policy presses 7.4 N). 20 episodes, the same seeds as ``[transfer]``; each run's result is
   ``reanalysis_sawyer_<variant>.csv`` in its run directory (resumable).
 * ``stiffness_hits`` (claim 10): the stiffness rise with windows bounded by the hits, on the
-  evaluation episodes that pass 4/4 (:func:`vicesbook.experiments.revised.stiffness_rise_hits`),
+  evaluation episodes that pass 4/4 (:func:`vicesbook.campaign.revised.stiffness_rise_hits`),
   from the committed traces.
 
 Each analysis is judged by the tranche-1 rule (bootstrap, registered) and the revised rule
@@ -28,6 +28,13 @@ import math
 from pathlib import Path
 
 import pandas as pd
+
+from vicesbook.campaign import revised
+from vicesbook.campaign.findings import _bootstrap_settings, _Data, evaluate_condition, run_values
+from vicesbook.campaign.plan import training_items, work_items
+from vicesbook.campaign.revised import stiffness_rise_hits
+from vicesbook.experiments.rundir import atomic_write_text
+from vicesbook.experiments.stats import bootstrap_ci, per_seed_text
 
 SAWYER_VARIANTS = {"proximity": {"wipe_rule": "proximity"},
                    "threshold_5N": {"wipe_threshold": 5.0}}
@@ -45,7 +52,6 @@ def unsafe_stop(rows: pd.DataFrame, task: str) -> pd.Series:
 def unsafe_zero_table(plan) -> pd.DataFrame:
     """Per run and robot of phase 1 door and wiping: the mean success as registered and with
     safety-stopped episodes scored 0, and how many episodes a stop ended."""
-    from vicesbook.experiments.campaign import work_items
     rows = []
     for item in work_items(plan):
         if item.kind != "eval" or item.phase != "phase1" or item.task not in ("door", "wiping") \
@@ -74,8 +80,6 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
     variant (skipping those already written); returns how many it ran."""
     from tqdm.auto import tqdm
 
-    from vicesbook.experiments.campaign import training_items
-    from vicesbook.experiments.rundir import atomic_write_text
     from vicesbook.experiments.evaluate import evaluate
     from vicesbook.tasks.settings import PRESETS
     tr = plan.data.get("transfer", {})
@@ -97,7 +101,6 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
 
 
 def sawyer_variants_table(plan) -> pd.DataFrame:
-    from vicesbook.experiments.campaign import training_items
     rows = []
     for item in training_items(plan):
         if item.phase != "phase1" or item.task != "wiping" or item.seed not in plan.seeds:
@@ -119,7 +122,6 @@ def sawyer_variants_table(plan) -> pd.DataFrame:
 
 
 def stiffness_hits_table(plan) -> pd.DataFrame:
-    from vicesbook.experiments.revised import stiffness_rise_hits
     from vicesbook.tasks.path_following import VIA_OFFSETS
     rows = []
     for seed in plan.seeds:
@@ -158,9 +160,6 @@ def verdicts(plan, table: pd.DataFrame, data=None) -> pd.DataFrame:
     """Each analysis judged by the registered (bootstrap) and revised (t-interval) rules of
     the claims it concerns, on seeds 0-2: its statistic replaced in the conditions that read
     it, every other condition as the tranche-1 data give it."""
-    from vicesbook.experiments import revised
-    from vicesbook.experiments.campaign import (_bootstrap_settings, _Data, bootstrap_ci,
-                                                evaluate_condition, run_values)
     data = data or _Data(plan)
     fcfg = plan.data.get("findings", {})
     confidence, min_seeds = revised._stats_settings(plan)
@@ -226,7 +225,6 @@ def reanalysis_table(plan) -> pd.DataFrame:
 def report_lines(table: pd.DataFrame, judged: pd.DataFrame) -> list[str]:
     """``findings.md``'s re-analysis section: per analysis, the per-space numbers (mean over
     seeds 0-2 as registered and re-analysed, per seed) and what the rules then say."""
-    from vicesbook.experiments.stats import per_seed_text
     lines = ["", "## Re-analyses of tranche 1 (evaluations only; registered verdicts unchanged)",
              "", "See `vicesbook/experiments/reanalysis.py` for each analysis. Values: the "
              "mean over seeds 0-2 as registered -> re-analysed, per seed re-analysed."]

@@ -6,7 +6,7 @@ A condition holds, fails or is unresolved by Student-t intervals over seeds (com
 intervals of the difference), see :mod:`vicesbook.experiments.stats` and the plan's comments;
 a claim is reproduced (every condition holds), not reproduced (one fails), inconclusive, or
 "insufficient data" (a space it names has fewer than ``min_seeds`` values). Tranche 1's
-registered verdicts (:func:`vicesbook.experiments.campaign.findings`) are never touched.
+registered verdicts (:func:`vicesbook.campaign.findings.findings`) are never touched.
 
 For notebooks: :func:`revised_findings` -> ``(claims, values)`` tables, :func:`report_lines`.
 """
@@ -19,6 +19,9 @@ import math
 import numpy as np
 import pandas as pd
 
+from vicesbook.campaign.findings import _Data, run_values
+from vicesbook.campaign.plan import _phase_items, load_plan
+from vicesbook.campaign.state import item_state
 from vicesbook.experiments.stats import per_seed_text, t_interval, welch_interval
 
 OUTCOMES = ("holds", "fails", "unresolved", "insufficient")
@@ -78,7 +81,6 @@ def column_values(data, column: dict, claim: dict, cond: dict, space: str
                   ) -> tuple[dict[int, float], list[int]]:
     """``(per-seed values, seeds skipped as never learned)`` of one condition's statistic for
     ``space`` on ``column``'s seeds and phases."""
-    from vicesbook.experiments.campaign import _phase_items, item_state, run_values
     plan = data.plan
     view = data.view(column["seeds"])
     statistic = cond["statistic"]
@@ -208,7 +210,6 @@ VERDICTS = {"holds": "reproduced", "fails": "not reproduced", "unresolved": "inc
 def revised_findings(plan=None, data=None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``(claims, values)``: one row per claim and column with its revised verdict and
     reasons, and the per-space values (mean, t-interval, n, per-seed) behind it."""
-    from vicesbook.experiments.campaign import _Data, load_plan
     plan = plan or load_plan()
     data = data or _Data(plan)
     confidence, min_seeds = _stats_settings(plan)
