@@ -234,9 +234,10 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
     start = time.time()
     run_campaign(hours=9 / 3600, plan=plan, verbose=False)
-    # the budget, plus starting the item and regenerating the tables (slower on a loaded
-    # machine); that it stopped early is the metrics' length below
+    # the budget, plus starting the item (slower on a loaded machine); that it stopped early
+    # is the metrics' length below
     assert time.time() - start < 9 + 30
+    assert not (plan.root / "tables.json").exists()  # it runs items only: no tables
     run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
     assert not (run_dir / "done.json").exists() and (run_dir / "checkpoint.pt").exists()
     assert not list(run_dir.glob("*.tmp"))  # nothing half-written
@@ -254,6 +255,7 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     bar = err.replace("\r", "\n")
     assert "campaign env steps:" in bar  # from where the first run stopped, to the end
     assert f" {100 * len(part)}/{steps} " in bar and f" {steps}/{steps} " in bar
+    regenerate_tables(plan)
     resumed = pd.read_csv(run_dir / "metrics.csv")
     full = train("toy", steps=steps, out=tmp_path / "full", workers=0, show_progress=False,
                  ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1,
@@ -322,6 +324,7 @@ value = 0.9
 spaces = ["vices"]
 """ + PHASE2_CLAIM, seeds="[0]")
     status = run_campaign(hours=0.2, plan=plan, verbose=False).set_index("item")
+    regenerate_tables(plan)
     assert status.loc["phase1/toy/vices/s0", "state"] == "failed"
     assert "bogus" in status.loc["phase1/toy/vices/s0", "note"]
     failed = json.loads((plan.runs_dir / "phase1/toy/vices/s0/failed.json").read_text())
@@ -350,7 +353,7 @@ spaces = ["vices"]
     assert "So far" not in report  # every claim has its seeds: nothing provisional
     assert "## Claim 1: reproduced\n\nPaper: toy: vices succeeds\n" in report
     assert "| eval_success, phase1, panda | 1 n=1 |" in report  # one seed: no interval
-    # regenerating from the run directories gives the same tables
+    # regenerating again from the run directories gives the same tables
     before = {n: pd.read_csv(plan.root / f"{n}.csv") for n in ("runs", "findings")}
     regenerate_tables(plan)
     for name, table in before.items():
@@ -642,6 +645,11 @@ def test_campaign_run_refuses_uncommitted_code_unless_allowed(tmp_path, monkeypa
     assert cli.require_committed_code(allow_dirty=True) == "0123456789ab+dirty"
     monkeypatch.setattr(cli, "code_version", lambda: "0123456789ab")
     assert cli.require_committed_code() == "0123456789ab"
+    # committed code: the items run, then the tables (run_campaign itself writes none)
+    assert main(argv) == 0
+    out = capsys.readouterr().out  # what started and ended, then the status, as before
+    assert "done     eval:phase1/toy/vices/s0:panda\n2 items: 2 done, 0 running" in out
+    assert (plan.root / "tables.json").exists() and (plan.root / "findings.md").exists()
 
 
 def test_joint_space_policies_skip_arms_with_another_number_of_joints(tmp_path):

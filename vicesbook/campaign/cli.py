@@ -107,6 +107,8 @@ def main(args) -> int:
     table = run_campaign(args.hours, args.parallel, args.backend, plan, args.retry_failed,
                          args.ray_address, ray_prefer=args.ray_prefer,
                          snapshot_seconds=args.snapshot_seconds)
+    from vicesbook.campaign.regenerate import regenerate_tables
+    regenerate_tables(plan)  # run, then tables
     print(format_status(table, args.parallel,
                         plan.data.get("order", {}).get("evaluations_first", True)))
     return 0

@@ -1,7 +1,8 @@
 """Working through the plan: the items that may start now (:func:`next_items`), each run in its
 own process, at most ``parallel`` at once, locally or on a Ray cluster
 (:mod:`vicesbook.campaign.cluster`), until the time budget is spent (:func:`run_campaign`),
-under a progress bar of the plan's env steps. """
+under a progress bar of the plan's env steps. The tables are not regenerated here:
+``campaign run`` regenerates them after :func:`run_campaign`."""
 
 from __future__ import annotations
 
@@ -66,10 +67,11 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
     Each item runs in its own process; at most ``parallel`` at once (``backend="ray"``: as Ray
     tasks of 1 CPU, on ``ray_address`` or a local instance, on nodes that need not share a disk
     with this one: see :mod:`vicesbook.campaign.cluster`, which also explains ``ray_prefer``
-    and ``snapshot_seconds``). Stops when the budget is spent or
-    nothing more can start, then regenerates the tables. ``verbose``: prints each item as it
-    starts and ends, under a tqdm bar of the plan's env steps (those of ``campaign status``,
-    read from the running items every ``PROGRESS_SECONDS``).
+    and ``snapshot_seconds``). Stops when the budget is spent or nothing more can start. It
+    runs items only: ``campaign run`` regenerates the tables after it
+    (:func:`vicesbook.campaign.regenerate.regenerate_tables`). ``verbose``: prints each item
+    as it starts and ends, under a tqdm bar of the plan's env steps (those of ``campaign
+    status``, read from the running items every ``PROGRESS_SECONDS``).
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose one of local, ray")
@@ -129,8 +131,6 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
         else:
             cluster.close()
         progress.close()
-    from vicesbook.campaign.regenerate import regenerate_tables
-    regenerate_tables(plan)
     return status_table(plan)
 
 
