@@ -39,7 +39,7 @@ import threading
 import time
 from pathlib import Path
 
-from vicesbook.campaign.execute import _item_command, _run_subprocess
+from vicesbook.campaign.execute import _item_command, _item_log, _run_subprocess
 from vicesbook.campaign.plan import _source_item, load_plan, work_items
 
 SNAPSHOT_SECONDS = 30.0  # how often a running item sends its changed files to the driver
@@ -273,7 +273,7 @@ class RayItems:
     def _append_log(self, item, text: str) -> None:
         if not text:
             return
-        log = self.plan.root / "logs" / (item.id.replace("/", "_").replace(":", "_") + ".log")
+        log = _item_log(self.plan, item)
         log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "a") as out:
             out.write(text)

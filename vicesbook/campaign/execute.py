@@ -24,7 +24,6 @@ from vicesbook.glstate import agent_render_environment
 def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str:
     """Run one work item to completion or until ``deadline`` (``time.time()``); returns its
     state afterwards. Raises on failure (the scheduler records it)."""
-    from vicesbook.experiments.evaluate import evaluate
     from vicesbook.experiments.train import branch, train
     items = {it.id: it for it in work_items(plan)}
     if item_id not in items:
@@ -34,34 +33,7 @@ def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str
     defaults = plan.data["defaults"]
     rates = measured_rates(plan)
     if item.kind == "eval":
-        why = transfer_not_applicable(plan, item)
-        if why:
-            return "skipped"  # nothing to write: the state is derived from the plan
-        tr = plan.data.get("transfer", {})
-        # vices on path following: also the per-step trace, for claim 10 (paper Fig. 4)
-        traced = item.task == "path_following" and item.action_space == "vices"
-        result = evaluate(run_dir / "checkpoint.pt", robot=item.robot,
-                          episodes=int(tr.get("episodes", 20)), seed=int(tr.get("seed", 10_000)),
-                          trace=traced)
-        table = result[0] if traced else result
-        if traced:
-            from vicesbook.experiments.evaluate import stiffness_rise
-            from vicesbook.tasks.path_following import VIA_OFFSETS
-            steps = result[1]
-            atomic_write_text(run_dir / f"trace_{item.robot}.csv", steps.to_csv(index=False))
-            if item.robot == "panda":
-                value = stiffness_rise(steps, VIA_OFFSETS)
-                atomic_write_text(run_dir / "stiffness_rise.json", json.dumps(
-                    {"value": value if np.isfinite(value) else None, "unit": "1/s^2",
-                     "window_steps": 10, "episodes": int(steps["episode"].nunique()),
-                     "plan_digest": plan.digest}))
-        table.insert(0, "phase", item.phase)
-        table.insert(1, "run", item.run_id)
-        table["train_seed"] = item.seed
-        table["profile"] = item.profile
-        table["plan_digest"] = plan.digest
-        atomic_write_text(_eval_path(plan, item), table.to_csv(index=False))
-        return "done"
+        return _execute_eval(plan, item)
     if item.kind == "continue" and not (run_dir / "checkpoint.pt").exists():
         ok, why = eligibility(plan, item)
         if ok is False:
@@ -80,9 +52,55 @@ def execute_item(plan: Plan, item_id: str, deadline: float | None = None) -> str
     return "done" if (run_dir / "done.json").exists() else "partial"
 
 
+def _execute_eval(plan: Plan, item: Item) -> str:
+    """An evaluation item: the run's checkpoint on ``item.robot`` (``[transfer]`` episodes and
+    seed), written to ``eval_<robot>.csv``; "skipped" (nothing written) where not applicable."""
+    from vicesbook.experiments.evaluate import evaluate
+    run_dir = item.run_dir(plan)
+    why = transfer_not_applicable(plan, item)
+    if why:
+        return "skipped"  # nothing to write: the state is derived from the plan
+    tr = plan.data.get("transfer", {})
+    # vices on path following: also the per-step trace, for claim 10 (paper Fig. 4)
+    traced = item.task == "path_following" and item.action_space == "vices"
+    result = evaluate(run_dir / "checkpoint.pt", robot=item.robot,
+                      episodes=int(tr.get("episodes", 20)), seed=int(tr.get("seed", 10_000)),
+                      trace=traced)
+    table = result[0] if traced else result
+    if traced:
+        _write_trace(plan, item, result[1])
+    table.insert(0, "phase", item.phase)
+    table.insert(1, "run", item.run_id)
+    table["train_seed"] = item.seed
+    table["profile"] = item.profile
+    table["plan_digest"] = plan.digest
+    atomic_write_text(_eval_path(plan, item), table.to_csv(index=False))
+    return "done"
+
+
+def _write_trace(plan: Plan, item: Item, steps) -> None:
+    """An evaluation's per-step trace (``trace_<robot>.csv``) and, on the Panda, claim 10's
+    statistic (``stiffness_rise.json``)."""
+    from vicesbook.experiments.evaluate import stiffness_rise
+    from vicesbook.tasks.path_following import VIA_OFFSETS
+    run_dir = item.run_dir(plan)
+    atomic_write_text(run_dir / f"trace_{item.robot}.csv", steps.to_csv(index=False))
+    if item.robot == "panda":
+        value = stiffness_rise(steps, VIA_OFFSETS)
+        atomic_write_text(run_dir / "stiffness_rise.json", json.dumps(
+            {"value": value if np.isfinite(value) else None, "unit": "1/s^2",
+             "window_steps": 10, "episodes": int(steps["episode"].nunique()),
+             "plan_digest": plan.digest}))
+
+
 def _item_command(plan: Plan, item: Item, deadline: float) -> list[str]:
     return [sys.executable, "-m", "vicesbook", "campaign", "item", item.id, "--plan",
             str(plan.path), "--root", str(plan.root), "--deadline", repr(deadline)]
+
+
+def _item_log(plan: Plan, item: Item) -> Path:
+    """Where an item's process output goes: ``<root>/logs/<item id>.log``."""
+    return plan.root / "logs" / (item.id.replace("/", "_").replace(":", "_") + ".log")
 
 
 def _die_with_parent() -> None:

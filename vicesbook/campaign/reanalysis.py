@@ -183,37 +183,50 @@ def verdicts(plan, table: pd.DataFrame, data=None) -> pd.DataFrame:
                 per_space = {}
                 for sp in spaces:
                     vals = (_values_for(table, analysis, claim["task"], sp, robot) if substituted
-                            else {})
-                    if not substituted:
-                        if cond["statistic"] == "transfer_drop" and analysis == "unsafe_zero":
-                            a = _values_for(table, analysis, claim["task"], sp, "panda")
-                            b = _values_for(table, analysis, claim["task"], sp, "sawyer")
-                            vals = {s: a[s] - b[s] for s in a if s in b}
-                        elif rule == "revised":
-                            vals, _ = revised.column_values(data, column, claim, cond, sp)
-                        else:
-                            vals = run_values(data, cond["statistic"], cond.get(
-                                "phase", claim["phase"]), claim["task"], sp, robot,
-                                cond.get("column"), cond.get("level"), cond.get("window", 5))
+                            else _unsubstituted_values(table, data, column, analysis, rule,
+                                                       claim, cond, sp, robot))
                     per_space[sp] = vals
-                if rule == "registered":
-                    summaries = {}
-                    for sp, vals in per_space.items():
-                        mean, lo, hi, n = bootstrap_ci(list(vals.values()),
-                                                       *_bootstrap_settings(fcfg))
-                        summaries[sp] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
-                    ok, why = evaluate_condition(cond, summaries, int(fcfg.get("min_seeds", 3)))
-                    outcomes.append({True: "holds", False: "fails", None: "insufficient"}[ok])
-                else:
-                    sides = {sp: revised._side(v, confidence) for sp, v in per_space.items()}
-                    o, why = revised.judge(cond, sides, {}, min_seeds, confidence)
-                    outcomes.append(o)
+                o, why = _judge(rule, cond, per_space, fcfg, confidence, min_seeds)
+                outcomes.append(o)
                 if why:
                     reasons.append(why)
             verdict = revised.VERDICTS[revised._combine(outcomes)]
             rows.append({"analysis": analysis, "claim": cid, "rule": rule, "verdict": verdict,
                          "conditions": " ".join(outcomes), "reasons": " | ".join(reasons)})
     return pd.DataFrame(rows)
+
+
+def _unsubstituted_values(table: pd.DataFrame, data, column: dict, analysis: str, rule: str,
+                          claim: dict, cond: dict, sp: str, robot: str) -> dict[int, float]:
+    """A condition the analysis does not substitute: its values as the tranche-1 data give
+    them (for ``unsafe_zero``, the transfer drop of its re-scored successes)."""
+    if cond["statistic"] == "transfer_drop" and analysis == "unsafe_zero":
+        a = _values_for(table, analysis, claim["task"], sp, "panda")
+        b = _values_for(table, analysis, claim["task"], sp, "sawyer")
+        return {s: a[s] - b[s] for s in a if s in b}
+    if rule == "revised":
+        vals, _ = revised.column_values(data, column, claim, cond, sp)
+        return vals
+    return run_values(data, cond["statistic"], cond.get(
+        "phase", claim["phase"]), claim["task"], sp, robot,
+        cond.get("column"), cond.get("level"), cond.get("window", 5))
+
+
+def _judge(rule: str, cond: dict, per_space: dict, fcfg: dict, confidence: float,
+           min_seeds: int) -> tuple[str, str]:
+    """One condition's outcome and reason on per-space values, by the registered rule
+    (bootstrap, :func:`evaluate_condition`) or the revised one (t-intervals,
+    :func:`vicesbook.campaign.revised.judge`)."""
+    if rule == "registered":
+        summaries = {}
+        for sp, vals in per_space.items():
+            mean, lo, hi, n = bootstrap_ci(list(vals.values()),
+                                           *_bootstrap_settings(fcfg))
+            summaries[sp] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
+        ok, why = evaluate_condition(cond, summaries, int(fcfg.get("min_seeds", 3)))
+        return {True: "holds", False: "fails", None: "insufficient"}[ok], why
+    sides = {sp: revised._side(v, confidence) for sp, v in per_space.items()}
+    return revised.judge(cond, sides, {}, min_seeds, confidence)
 
 
 def reanalysis_table(plan) -> pd.DataFrame:

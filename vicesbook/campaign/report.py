@@ -62,71 +62,95 @@ def findings_report(plan: Plan, claims: pd.DataFrame, values: pd.DataFrame,
     the provisional verdict show "-" for it. With ``ablation_table`` (:func:`ablation`), a last
     section gives the ablation's numbers; ``sections``: more lines at the end (tranche 2's
     revised findings and the re-analyses, see :func:`later_sections`)."""
-    prov = _provenance(plan)
-    confidence = plan.data.get("findings", {}).get("confidence", 0.95)
-    lines = [f"# Findings of the {plan.data.get('name', 'campaign')} campaign", "",
-             f"Plan digest {prov['plan_digest']}, tables made by code version "
-             f"{prov['tables_code_version']}.", "",
-             "## Tranche 1: the registered verdicts (seeds 0-2)", "",
-             "Each value: the mean over seeds of one number per run, its percentile-bootstrap "
-             f"{confidence:.0%} CI over seeds in brackets, n seeds, then the value of each "
-             "seed. With 3 seeds that bootstrap interval is exactly [min, max] of the seeds: "
-             "read it as a range, not as a 95 % interval (tranche 2's revised rules below use "
-             "the Student-t interval instead). n counts seeds, never episodes. Verdicts "
-             "follow the rules written in `plan.toml` before the data came in; they stand as "
-             "registered.", "",
-             ]
-    lacking = bool(len(claims)) and (claims["verdict"] == "insufficient data").any()
-    if lacking:  # the provisional column says something only while a claim lacks seeds
-        lines += ["The column *so far* is the verdict the same rule gives on the seeds "
-                  "finished so far (one per space is enough), while a claim lacks seeds: "
-                  "where it leans, not a result.", "",
-                  "| claim | task | verdict | so far | paper |", "|---|---|---|---|---|"]
-        lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | "
-                  f"{_provisional(c) or '-'} | {c['paper']} |" for _, c in claims.iterrows()]
-    else:
-        lines += ["| claim | task | registered verdict | paper |", "|---|---|---|---|"]
-        lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | {c['paper']} |"
-                  for _, c in claims.iterrows()]
+    lines = _report_header(plan) + _verdict_table(claims)
     for _, c in claims.iterrows():
-        lines += ["", f"## Claim {c['claim']}: {c['verdict']}", "", f"Paper: {c['paper']}", "",
-                  f"Rule: {c['rule'].rstrip('.')}.", ""]
-        provisional = _provisional(c)
-        if provisional and c["verdict"] == "insufficient data":  # else it is the verdict
-            lines += [f"So far (the seeds in hand, one per space is enough): {provisional}.",
-                      ""]
-        rows = values[values["claim"] == c["claim"]] if not values.empty else values
-        if rows.empty:
-            lines.append("No values yet.")
-            continue
-        # the spaces the rule names, and the others where they have values
-        named = _claim_spaces(plan, c["claim"])
-        measured = set(rows.loc[rows["n"] > 0, "action_space"])
-        spaces = [s for s in plan.data["phase1"]["action_spaces"] if s in named | measured]
-        lines += ["| statistic | " + " | ".join(spaces) + " |",
-                  "|---|" + "---|" * len(spaces)]
-        keys = ["statistic", "phase", "robot", "column", "level"]
-        for _, group in rows.groupby(keys, dropna=False, sort=False):
-            by_space = {r["action_space"]: r for _, r in group.iterrows()}
-            steps = group.iloc[0]["statistic"] == "steps_to_level"
-            cells = []
-            for space in spaces:
-                r = by_space.get(space)
-                if r is None:
-                    cells.append("")
-                else:
-                    cells.append(_report_cell(r["mean"], r["ci_low"], r["ci_high"], r["n"],
-                                              steps) + _per_seed_note(r, steps)
-                                 + _skipped_note(r))
-            lines.append(f"| {_report_label(group.iloc[0])} | " + " | ".join(cells) + " |")
-        if c["verdict"] != "reproduced":
-            lines += _report_reasons("Why", c["reasons"])
-        if c["verdict"] == "insufficient data" and provisional not in ("reproduced", None):
-            lines += _report_reasons("Why, so far", c.get("provisional_reasons"))
+        lines += _claim_section(plan, c, values)
     if ablation_table is not None and not ablation_table.empty:
         lines += _ablation_report(ablation_table)
     lines += sections or []
     return "\n".join(lines) + "\n"
+
+
+def _report_header(plan: Plan) -> list[str]:
+    """The report's title, provenance and how to read tranche 1's values."""
+    prov = _provenance(plan)
+    confidence = plan.data.get("findings", {}).get("confidence", 0.95)
+    return [f"# Findings of the {plan.data.get('name', 'campaign')} campaign", "",
+            f"Plan digest {prov['plan_digest']}, tables made by code version "
+            f"{prov['tables_code_version']}.", "",
+            "## Tranche 1: the registered verdicts (seeds 0-2)", "",
+            "Each value: the mean over seeds of one number per run, its percentile-bootstrap "
+            f"{confidence:.0%} CI over seeds in brackets, n seeds, then the value of each "
+            "seed. With 3 seeds that bootstrap interval is exactly [min, max] of the seeds: "
+            "read it as a range, not as a 95 % interval (tranche 2's revised rules below use "
+            "the Student-t interval instead). n counts seeds, never episodes. Verdicts "
+            "follow the rules written in `plan.toml` before the data came in; they stand as "
+            "registered.", "",
+            ]
+
+
+def _verdict_table(claims: pd.DataFrame) -> list[str]:
+    """The summary table of the verdicts, with the verdict *so far* while a claim lacks
+    seeds."""
+    lacking = bool(len(claims)) and (claims["verdict"] == "insufficient data").any()
+    if lacking:  # the provisional column says something only while a claim lacks seeds
+        lines = ["The column *so far* is the verdict the same rule gives on the seeds "
+                 "finished so far (one per space is enough), while a claim lacks seeds: "
+                 "where it leans, not a result.", "",
+                 "| claim | task | verdict | so far | paper |", "|---|---|---|---|---|"]
+        lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | "
+                  f"{_provisional(c) or '-'} | {c['paper']} |" for _, c in claims.iterrows()]
+    else:
+        lines = ["| claim | task | registered verdict | paper |", "|---|---|---|---|"]
+        lines += [f"| {c['claim']} | {c['task']} | {c['verdict']} | {c['paper']} |"
+                  for _, c in claims.iterrows()]
+    return lines
+
+
+def _claim_section(plan: Plan, c, values: pd.DataFrame) -> list[str]:
+    """One claim's section: the paper, the rule, the verdict so far, the values the rule
+    reads and, unless reproduced, the reasons."""
+    lines = ["", f"## Claim {c['claim']}: {c['verdict']}", "", f"Paper: {c['paper']}", "",
+             f"Rule: {c['rule'].rstrip('.')}.", ""]
+    provisional = _provisional(c)
+    if provisional and c["verdict"] == "insufficient data":  # else it is the verdict
+        lines += [f"So far (the seeds in hand, one per space is enough): {provisional}.",
+                  ""]
+    rows = values[values["claim"] == c["claim"]] if not values.empty else values
+    if rows.empty:
+        lines.append("No values yet.")
+        return lines
+    lines += _values_table(plan, c["claim"], rows)
+    if c["verdict"] != "reproduced":
+        lines += _report_reasons("Why", c["reasons"])
+    if c["verdict"] == "insufficient data" and provisional not in ("reproduced", None):
+        lines += _report_reasons("Why, so far", c.get("provisional_reasons"))
+    return lines
+
+
+def _values_table(plan: Plan, claim_id, rows: pd.DataFrame) -> list[str]:
+    """A claim's values: one row per statistic, one column per action space."""
+    # the spaces the rule names, and the others where they have values
+    named = _claim_spaces(plan, claim_id)
+    measured = set(rows.loc[rows["n"] > 0, "action_space"])
+    spaces = [s for s in plan.data["phase1"]["action_spaces"] if s in named | measured]
+    lines = ["| statistic | " + " | ".join(spaces) + " |",
+             "|---|" + "---|" * len(spaces)]
+    keys = ["statistic", "phase", "robot", "column", "level"]
+    for _, group in rows.groupby(keys, dropna=False, sort=False):
+        by_space = {r["action_space"]: r for _, r in group.iterrows()}
+        steps = group.iloc[0]["statistic"] == "steps_to_level"
+        cells = []
+        for space in spaces:
+            r = by_space.get(space)
+            if r is None:
+                cells.append("")
+            else:
+                cells.append(_report_cell(r["mean"], r["ci_low"], r["ci_high"], r["n"],
+                                          steps) + _per_seed_note(r, steps)
+                             + _skipped_note(r))
+        lines.append(f"| {_report_label(group.iloc[0])} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _per_seed_note(row, steps: bool = False) -> str:

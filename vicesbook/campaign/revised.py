@@ -316,27 +316,35 @@ def report_lines(plan, claims: pd.DataFrame, values: pd.DataFrame,
         lines.append(f"| {cid} | {reg} | " + " | ".join(by_col.get(c, "-") for c in cols)
                      + " |")
     for cid, group in claims.groupby("claim", sort=False):
-        lines += ["", f"### Claim {cid} (revised rule)", "", f"Rule: {group.iloc[0]['rule']}."]
-        for _, row in group.iterrows():
-            lines += ["", f"*{row['column']}*: **{row['verdict']}** "
-                          f"(conditions: {row['conditions']})"]
-            rows = values[(values["claim"] == cid) & (values["column"] == row["column"])]
-            for key, g in rows.groupby(["statistic", "phase", "robot"], sort=False):
-                cells = []
-                for _, r in g.iterrows():
-                    per = {int(k): v for k, v in json.loads(r["per_seed"]).items()}
-                    if not r["n"]:
-                        cell = "n=0" + (f" (seeds {r['skipped_seeds']} never learned)"
-                                        if isinstance(r["skipped_seeds"], str)
-                                        and r["skipped_seeds"] else "")
-                    elif r["n"] == 1:
-                        cell = f"{r['mean']:.3g} n=1 ({per_seed_text(per)})"
-                    else:
-                        cell = (f"{r['mean']:.3g} [{r['t_low']:.3g}, {r['t_high']:.3g}] "
-                                f"n={r['n']} ({per_seed_text(per)})")
-                    cells.append(f"{r['action_space']}: {cell}")
-                lines.append(f"- {key[0]}, {key[1]}, {key[2]}: " + "; ".join(cells))
-            if row["verdict"] != "reproduced" and isinstance(row["reasons"], str) \
-                    and row["reasons"]:
-                lines.append(f"- why: {row['reasons']}")
+        lines += _claim_lines(cid, group, values)
     return lines
+
+
+def _claim_lines(cid, group: pd.DataFrame, values: pd.DataFrame) -> list[str]:
+    """One claim's revised verdict per column, with the values behind each and the reasons."""
+    lines = ["", f"### Claim {cid} (revised rule)", "", f"Rule: {group.iloc[0]['rule']}."]
+    for _, row in group.iterrows():
+        lines += ["", f"*{row['column']}*: **{row['verdict']}** "
+                      f"(conditions: {row['conditions']})"]
+        rows = values[(values["claim"] == cid) & (values["column"] == row["column"])]
+        for key, g in rows.groupby(["statistic", "phase", "robot"], sort=False):
+            cells = [f"{r['action_space']}: {_value_cell(r)}" for _, r in g.iterrows()]
+            lines.append(f"- {key[0]}, {key[1]}, {key[2]}: " + "; ".join(cells))
+        if row["verdict"] != "reproduced" and isinstance(row["reasons"], str) \
+                and row["reasons"]:
+            lines.append(f"- why: {row['reasons']}")
+    return lines
+
+
+def _value_cell(r) -> str:
+    """One space's value: mean, t-interval (two seeds or more), n and the per-seed values; for
+    no seeds, those skipped as never learned."""
+    per = {int(k): v for k, v in json.loads(r["per_seed"]).items()}
+    if not r["n"]:
+        return "n=0" + (f" (seeds {r['skipped_seeds']} never learned)"
+                        if isinstance(r["skipped_seeds"], str)
+                        and r["skipped_seeds"] else "")
+    if r["n"] == 1:
+        return f"{r['mean']:.3g} n=1 ({per_seed_text(per)})"
+    return (f"{r['mean']:.3g} [{r['t_low']:.3g}, {r['t_high']:.3g}] "
+            f"n={r['n']} ({per_seed_text(per)})")

@@ -13,7 +13,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 import pandas as pd
 
 from vicesbook.campaign.cluster import SNAPSHOT_SECONDS, RayItems
-from vicesbook.campaign.execute import _item_command, _run_subprocess
+from vicesbook.campaign.execute import _item_command, _item_log, _run_subprocess
 from vicesbook.campaign.plan import Item, Plan, _phase_steps, load_plan, training_items, work_items
 from vicesbook.campaign.state import _env_steps_done, item_state
 from vicesbook.campaign.status import (_item_seconds, _iteration_seconds, measured_rates,
@@ -81,57 +81,87 @@ def run_campaign(hours: float, parallel: int = 1, backend: str = "local",
     ensure_writable(plan.runs_dir)  # a clear error now, not at the first checkpoint
     deadline = time.time() + hours * 3600.0
     kill_at = deadline + 120.0
-    logs = plan.root / "logs"
-    running: dict = {}  # handle -> item
     progress = _Progress(plan, enabled=verbose)  # a tqdm bar; says what starts and ends
     say = progress.write if verbose else (lambda m: None)
     if backend == "ray":
-        cluster = RayItems(plan, deadline, kill_at, ray_address, ray_prefer,
-                           snapshot_seconds or SNAPSHOT_SECONDS, say=say)
-        submit = lambda item, log: cluster.submit(item)  # noqa: E731
+        items = RayItems(plan, deadline, kill_at, ray_address, ray_prefer,
+                         snapshot_seconds or SNAPSHOT_SECONDS, say=say)
     else:
-        pool = ThreadPoolExecutor(max_workers=max(1, parallel))
-        submit = lambda item, log: pool.submit(  # noqa: E731
-            _run_subprocess, _item_command(plan, item, deadline), log, kill_at)
-    refill = True  # what may start changes only when an item ends
+        items = _LocalItems(plan, deadline, kill_at, parallel)
     try:
-        while True:
-            # busy: running item ids, and the run directories being trained
-            busy = {it.id for it in running.values()}
-            slots = max(1, parallel) - len(running)
-            if refill and slots > 0 and time.time() < deadline:
-                for item in next_items(plan, busy, deadline, retry_failed)[:slots]:
-                    say(f"start {item.id}")
-                    log = str(logs / (item.id.replace("/", "_").replace(":", "_") + ".log"))
-                    running[submit(item, log)] = item
-                    busy |= {item.run_id, item.id}
-            if not running:
-                break
-            progress.update(running.values())
-            if backend == "ray":
-                finished = cluster.poll(running, PROGRESS_SECONDS)
-            else:
-                done, _ = wait(list(running), timeout=PROGRESS_SECONDS,
-                               return_when=FIRST_COMPLETED)
-                finished = [(h, h.result()) for h in done]
-            refill = bool(finished)
-            for handle, (rc, error) in finished:
-                item = running.pop(handle)
-                progress.finished(item)
-                if rc is None:  # its node was lost: it starts again from its last checkpoint
-                    say(f"lost     {item.id} ({error}); it resumes from its last checkpoint")
-                elif rc != 0:
-                    say(f"FAILED {item.id}: {error}")
-                    _record_failure(plan, item, rc, error)
-                else:
-                    say(f"{item_state(plan, item)[0]:8s} {item.id}")
+        _work_through(plan, items, parallel, deadline, retry_failed, progress, say)
     finally:
-        if backend == "local":
-            pool.shutdown(wait=True)
-        else:
-            cluster.close()
+        items.close()
         progress.close()
     return status_table(plan)
+
+
+def _work_through(plan: Plan, items, parallel: int, deadline: float, retry_failed: bool,
+                  progress: "_Progress", say) -> None:
+    """:func:`run_campaign`'s loop: start what may start (again whenever an item ends) on
+    ``items`` (:class:`_LocalItems` or :class:`~vicesbook.campaign.cluster.RayItems`), until
+    nothing runs."""
+    running: dict = {}  # handle -> item
+    refill = True  # what may start changes only when an item ends
+    while True:
+        if refill and time.time() < deadline:
+            _start_ready(plan, items, running, parallel, deadline, retry_failed, say)
+        if not running:
+            break
+        progress.update(running.values())
+        finished = items.poll(running, PROGRESS_SECONDS)
+        refill = bool(finished)
+        for handle, (rc, error) in finished:
+            item = running.pop(handle)
+            progress.finished(item)
+            _report_end(plan, item, rc, error, say)
+
+
+def _start_ready(plan: Plan, items, running: dict, parallel: int, deadline: float,
+                 retry_failed: bool, say) -> None:
+    """Fill the free slots with :func:`next_items`, whose ``busy`` are the running item ids
+    and the run directories being trained."""
+    busy = {it.id for it in running.values()}
+    slots = max(1, parallel) - len(running)
+    if slots <= 0:
+        return
+    for item in next_items(plan, busy, deadline, retry_failed)[:slots]:
+        say(f"start {item.id}")
+        running[items.submit(item)] = item
+
+
+def _report_end(plan: Plan, item: Item, rc: int | None, error: str, say) -> None:
+    """Say how an item ended; record a failure (``failed.json``)."""
+    if rc is None:  # its node was lost: it starts again from its last checkpoint
+        say(f"lost     {item.id} ({error}); it resumes from its last checkpoint")
+    elif rc != 0:
+        say(f"FAILED {item.id}: {error}")
+        _record_failure(plan, item, rc, error)
+    else:
+        say(f"{item_state(plan, item)[0]:8s} {item.id}")
+
+
+class _LocalItems:
+    """The local backend: each item a subprocess (:func:`_run_subprocess`, its output appended
+    to :func:`_item_log`), at most ``parallel`` at once; the interface of
+    :class:`~vicesbook.campaign.cluster.RayItems` (``submit``, ``poll``, ``close``)."""
+
+    def __init__(self, plan: Plan, deadline: float, kill_at: float, parallel: int) -> None:
+        self.plan, self.deadline, self.kill_at = plan, deadline, kill_at
+        self.pool = ThreadPoolExecutor(max_workers=max(1, parallel))
+
+    def submit(self, item: Item):
+        return self.pool.submit(_run_subprocess, _item_command(self.plan, item, self.deadline),
+                                str(_item_log(self.plan, item)), self.kill_at)
+
+    def poll(self, running: dict, timeout: float) -> list:
+        """``(handle, (exit code, last error line))`` of the items that ended within
+        ``timeout`` s."""
+        done, _ = wait(list(running), timeout=timeout, return_when=FIRST_COMPLETED)
+        return [(h, h.result()) for h in done]
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
 
 
 PROGRESS_SECONDS = 30.0  # how often run_campaign's bar reads the running items' step counts
