@@ -10,14 +10,9 @@ from vicesbook.campaign.plan import Item, Plan, _phase_steps, load_plan, trainin
 from vicesbook.campaign.rules import _prerequisite
 from vicesbook.campaign.state import _env_steps_done, item_state
 
-
 STATES = ("done", "running", "partial", "pending", "blocked", "skipped", "failed")
-
-
 EPISODE_STEPS = {"path_following": 200, "door": 200, "wiping": 300, "toy": 50,
                  "toy_early_end": 300}  # estimates only (the real value is read from the task)
-
-
 RECENT_RUNS = 3  # a task's rate: the median over its last runs in the plan's order
 
 
