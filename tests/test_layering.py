@@ -36,7 +36,6 @@ LAYERS = {
     "vicesbook.campaign": 6,
     "vicesbook.cli": 7,
     "vicesbook.__main__": 7,
-    "vicesbook.experiments.main_job": 7,
     "vicesbook.notebooks": 7,
 }
 NAMES = ("foundation", "robots", "control", "tasks", "rl", "experiments", "campaign", "command line")

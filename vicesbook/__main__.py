@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     for module in commands.values():
         module.add_arguments(sub)
 
-    from vicesbook.experiments.campaign import add_arguments as add_campaign
+    from vicesbook.campaign.cli import add_arguments as add_campaign
     add_campaign(sub)
 
     args = parser.parse_args(argv)
@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         os.environ[ENV_VAR] = os.path.abspath(os.path.expanduser(data))
     try:
         if args.command == "campaign":
-            from vicesbook.experiments.campaign import main as campaign_main
+            from vicesbook.campaign.cli import main as campaign_main
             return campaign_main(args)
         return commands[args.command].main(args)
     except (ValueError, FileNotFoundError, FileExistsError) as err:

@@ -86,9 +86,8 @@ class KernelArguments(NamedTuple):
     q, rad), ``kp`` and ``kd`` (joint or end-effector gains), ``pos`` and ``quat`` (the
     end-effector goal). ``kv``: the joint-velocity gains. ``posture_*``: the end-effector law's
     null-space posture (``posture_on`` False: none); ``form_code``: its Lambda form
-    (``kernels.FORM_CODES``). A law ignores the entries it does not use; they are placeholders
-    of the right type, so that the kernel is compiled once for every space.
-    """
+    (``kernels.FORM_CODES``). A law ignores the entries it does not use (placeholders of the
+    right type: the kernel is compiled once for every space)."""
 
     law: int
     target: np.ndarray

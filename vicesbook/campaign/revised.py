@@ -6,7 +6,7 @@ A condition holds, fails or is unresolved by Student-t intervals over seeds (com
 intervals of the difference), see :mod:`vicesbook.experiments.stats` and the plan's comments;
 a claim is reproduced (every condition holds), not reproduced (one fails), inconclusive, or
 "insufficient data" (a space it names has fewer than ``min_seeds`` values). Tranche 1's
-registered verdicts (:func:`vicesbook.experiments.campaign.findings`) are never touched.
+registered verdicts (:func:`vicesbook.campaign.findings.findings`) are never touched.
 
 For notebooks: :func:`revised_findings` -> ``(claims, values)`` tables, :func:`report_lines`.
 """
@@ -19,6 +19,9 @@ import math
 import numpy as np
 import pandas as pd
 
+from vicesbook.campaign.findings import _Data, run_values
+from vicesbook.campaign.plan import _phase_items, load_plan
+from vicesbook.campaign.state import item_state
 from vicesbook.experiments.stats import per_seed_text, t_interval, welch_interval
 
 OUTCOMES = ("holds", "fails", "unresolved", "insufficient")
@@ -78,7 +81,6 @@ def column_values(data, column: dict, claim: dict, cond: dict, space: str
                   ) -> tuple[dict[int, float], list[int]]:
     """``(per-seed values, seeds skipped as never learned)`` of one condition's statistic for
     ``space`` on ``column``'s seeds and phases."""
-    from vicesbook.experiments.campaign import _phase_items, item_state, run_values
     plan = data.plan
     view = data.view(column["seeds"])
     statistic = cond["statistic"]
@@ -208,7 +210,6 @@ VERDICTS = {"holds": "reproduced", "fails": "not reproduced", "unresolved": "inc
 def revised_findings(plan=None, data=None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``(claims, values)``: one row per claim and column with its revised verdict and
     reasons, and the per-space values (mean, t-interval, n, per-seed) behind it."""
-    from vicesbook.experiments.campaign import _Data, load_plan
     plan = plan or load_plan()
     data = data or _Data(plan)
     confidence, min_seeds = _stats_settings(plan)
@@ -315,27 +316,35 @@ def report_lines(plan, claims: pd.DataFrame, values: pd.DataFrame,
         lines.append(f"| {cid} | {reg} | " + " | ".join(by_col.get(c, "-") for c in cols)
                      + " |")
     for cid, group in claims.groupby("claim", sort=False):
-        lines += ["", f"### Claim {cid} (revised rule)", "", f"Rule: {group.iloc[0]['rule']}."]
-        for _, row in group.iterrows():
-            lines += ["", f"*{row['column']}*: **{row['verdict']}** "
-                          f"(conditions: {row['conditions']})"]
-            rows = values[(values["claim"] == cid) & (values["column"] == row["column"])]
-            for key, g in rows.groupby(["statistic", "phase", "robot"], sort=False):
-                cells = []
-                for _, r in g.iterrows():
-                    per = {int(k): v for k, v in json.loads(r["per_seed"]).items()}
-                    if not r["n"]:
-                        cell = "n=0" + (f" (seeds {r['skipped_seeds']} never learned)"
-                                        if isinstance(r["skipped_seeds"], str)
-                                        and r["skipped_seeds"] else "")
-                    elif r["n"] == 1:
-                        cell = f"{r['mean']:.3g} n=1 ({per_seed_text(per)})"
-                    else:
-                        cell = (f"{r['mean']:.3g} [{r['t_low']:.3g}, {r['t_high']:.3g}] "
-                                f"n={r['n']} ({per_seed_text(per)})")
-                    cells.append(f"{r['action_space']}: {cell}")
-                lines.append(f"- {key[0]}, {key[1]}, {key[2]}: " + "; ".join(cells))
-            if row["verdict"] != "reproduced" and isinstance(row["reasons"], str) \
-                    and row["reasons"]:
-                lines.append(f"- why: {row['reasons']}")
+        lines += _claim_lines(cid, group, values)
     return lines
+
+
+def _claim_lines(cid, group: pd.DataFrame, values: pd.DataFrame) -> list[str]:
+    """One claim's revised verdict per column, with the values behind each and the reasons."""
+    lines = ["", f"### Claim {cid} (revised rule)", "", f"Rule: {group.iloc[0]['rule']}."]
+    for _, row in group.iterrows():
+        lines += ["", f"*{row['column']}*: **{row['verdict']}** "
+                      f"(conditions: {row['conditions']})"]
+        rows = values[(values["claim"] == cid) & (values["column"] == row["column"])]
+        for key, g in rows.groupby(["statistic", "phase", "robot"], sort=False):
+            cells = [f"{r['action_space']}: {_value_cell(r)}" for _, r in g.iterrows()]
+            lines.append(f"- {key[0]}, {key[1]}, {key[2]}: " + "; ".join(cells))
+        if row["verdict"] != "reproduced" and isinstance(row["reasons"], str) \
+                and row["reasons"]:
+            lines.append(f"- why: {row['reasons']}")
+    return lines
+
+
+def _value_cell(r) -> str:
+    """One space's value: mean, t-interval (two seeds or more), n and the per-seed values; for
+    no seeds, those skipped as never learned."""
+    per = {int(k): v for k, v in json.loads(r["per_seed"]).items()}
+    if not r["n"]:
+        return "n=0" + (f" (seeds {r['skipped_seeds']} never learned)"
+                        if isinstance(r["skipped_seeds"], str)
+                        and r["skipped_seeds"] else "")
+    if r["n"] == 1:
+        return f"{r['mean']:.3g} n=1 ({per_seed_text(per)})"
+    return (f"{r['mean']:.3g} [{r['t_low']:.3g}, {r['t_high']:.3g}] "
+            f"n={r['n']} ({per_seed_text(per)})")
