@@ -20,23 +20,24 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "vicesbook"
 
-# module-name prefix -> layer (the longest matching prefix wins)
-LAYERS = {
+# single modules -> layer
+MODULES = {
     "vicesbook": 0,
     "vicesbook.constants": 0,
     "vicesbook.paths": 0,
     "vicesbook.glstate": 0,
-    "vicesbook.gl": 0,
+    "vicesbook.cli_args": 0,  # argparse types and formatting only (the commands' own modules use it)
+    "vicesbook.gym": 4,
+    "vicesbook.__main__": 7,
+}
+# packages -> layer (every module inside)
+PACKAGES = {
     "vicesbook.robots": 1,
     "vicesbook.control": 2,
     "vicesbook.tasks": 3,
     "vicesbook.rl": 4,
-    "vicesbook.gym": 4,
     "vicesbook.experiments": 5,
     "vicesbook.campaign": 6,
-    "vicesbook.cli": 7,
-    "vicesbook.__main__": 7,
-    "vicesbook.notebooks": 7,
 }
 NAMES = ("foundation", "robots", "control", "tasks", "rl", "experiments", "campaign", "command line")
 
@@ -50,8 +51,13 @@ def module_name(path: Path) -> str:
 
 
 def layer(module: str) -> int:
-    best = max((p for p in LAYERS if module == p or module.startswith(p + ".")), key=len)
-    return LAYERS[best]
+    """The module's layer; a ``KeyError`` for a module that no layer names."""
+    if module in MODULES:
+        return MODULES[module]
+    for package, level in PACKAGES.items():
+        if module == package or module.startswith(package + "."):
+            return level
+    raise KeyError(f"{module} belongs to no layer: add it to MODULES or PACKAGES")
 
 
 def modules() -> dict[str, Path]:
@@ -65,7 +71,10 @@ def imports(path: Path, known: dict[str, Path]) -> set[str]:
     package = me if path.name == "__init__.py" else me.rpartition(".")[0]
     out = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                and node.value in known:  # importlib.import_module("vicesbook....")
+            out.add(node.value)
+        elif isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
@@ -93,10 +102,10 @@ def upward_imports(edges: dict[str, set[str]]) -> list[str]:
 
 
 def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
-    """Import cycles between modules; a package's ``__init__`` importing its own modules (to
-    export their names) is not an edge back from them."""
+    """Import cycles between modules, a module importing its own package's ``__init__`` (which
+    imports it back) included."""
     def deps(m):
-        return {d for d in edges.get(m, ()) if not m.startswith(d + ".")}
+        return edges.get(m, set())
 
     found, state = [], {}
 
@@ -120,6 +129,8 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 def test_every_module_belongs_to_a_layer():
     for name in modules():
         assert layer(name) in range(len(NAMES)), name
+    with pytest.raises(KeyError, match="belongs to no layer"):
+        layer("vicesbook.somewhere_new")
 
 
 def test_no_layer_imports_a_layer_above_it():
@@ -134,6 +145,8 @@ def test_the_check_fails_on_an_added_upward_import(tmp_path, monkeypatch):
     """A deliberately added upward import (control importing the campaign) is caught, as is the
     cycle it would close."""
     edges = graph()
+    # modules named by string (importlib) count: the tasks' registry
+    assert {"vicesbook.tasks.door", "vicesbook.tasks.wiping"} <= edges["vicesbook.tasks"]
     edges["vicesbook.control.loop"] = edges["vicesbook.control.loop"] | {"vicesbook.tasks.base"}
     assert upward_imports(edges) == [
         "vicesbook.control.loop (control) imports vicesbook.tasks.base (tasks)"]

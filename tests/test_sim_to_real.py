@@ -111,7 +111,12 @@ def test_a_windowed_stop_reads_the_moving_average_of_the_force(tiny_policy):
     sample) stops on the first sample above 40 N, as every run so far did; the scripted press
     of the test above, whose samples cross 40 N briefly, does not stop under the window."""
     env = make("wiping", robot="panda_real", observation="lowdim", seed=0)
+    built = env.task.controller
+    env.task.set_safety_stop_window(0.05)  # before the first reset, as protocol() sets it
     env.reset()
+    assert env.task.controller is not built  # composer compiled the physics again: a new one,
+    assert env.task.controller.safety_stop_window == 0.05  # which keeps the window
+    env.task.set_safety_stop_window(0.002)
     ctrl = env.task.controller
     assert ctrl.has_safety_stop
     assert ctrl.safety_stop_window == PANDA_REAL.real_proxy.safety_stop_window == 0.002
@@ -202,8 +207,7 @@ def test_claim_11s_study_runs_both_registered_stop_rules_on_the_best_run(tiny_po
     import pandas as pd
 
     from vicesbook.campaign.plan import load_plan, plan_path
-    from vicesbook.experiments.sim_to_real import (best_wiping_run, stop_rule_lines,
-                                                   stop_rule_study)
+    from vicesbook.campaign.sim_to_real import best_wiping_run, stop_rule_lines, stop_rule_study
 
     plan = load_plan(plan_path(), root=tmp_path)
     spec = plan.data["tranche2"]["sim_to_real"]

@@ -18,6 +18,10 @@ def test_failing_run_is_reported_and_finished_runs_are_skipped(tmp_path):
     bad = sweep(grid_bad, out_dir=tmp_path, show_progress=False)
     assert bad["status"].iloc[0] == "failed"
     assert "invalid choice: 'not_a_space'" in bad["error"].iloc[0]
+    # a run an older sweep wrote as .../seed<k> (before the campaign's s<k> layout) is found
+    run = {"task": "toy", "action_space": "vices", "robot": "panda", "seed": 1}
+    grid.run_dir(run).rename(grid.run_dir(run).with_name("seed1"))
+    assert grid.run_dir(run).name == "seed1"
     again = sweep(grid, parallel=2, out_dir=tmp_path, show_progress=False)
     assert set(again["status"]) == {"skipped (finished)"}
     table = pd.read_csv(tmp_path / "t.csv")

@@ -199,7 +199,8 @@ def test_meters_report_contact_statistics():
         m.record_force(f)
     assert m.contact_fraction == 0.5
     assert m.force_mean_contact == 25.0
-    assert m.force_mean_all == 12.5 == m.force_mean
+    assert m.force_mean_all == 12.5
+    assert not hasattr(m, "force_mean")  # the ambiguous alias is gone
     assert m.force_max == 40.0
     assert m.force_p95 == pytest.approx(np.percentile([10, 20, 30, 40], 95))
     out = m.summary()

@@ -33,7 +33,7 @@ Conventions:
   stream at construction (None, the default: fresh entropy).
 * **info**: ``success`` (the paper's per-task success so far), ``reward_terms`` (the step's
   named reward terms), ``discount`` (dm_env's), and at the last step ``meters`` (the episode's
-  meter summary, see :mod:`vicesbook.tasks.base`).
+  meter summary, see :mod:`vicesbook.tasks.meters`).
 * **render**: ``render_mode="rgb_array"`` renders the task's ``video_camera`` (the overview, or
   the door's side view) at ``render_size`` = (height, width), 240 x 320 by default, uint8.
 * ``close()`` frees the physics and the task's offscreen renderer; it is safe to call twice.

@@ -361,9 +361,9 @@ def policy_trace(policy, env, max_steps: int | None = None,
         fields = space.decode(action)
         ts = env.step(action)
         step += 1
-        record = task.step_record()
+        done = task.step_record()
         row = {"step": step, "t": step * 0.05, "reward": ts.reward,
-               "success": record.success, "force_max": record.force_max}
+               "success": done.success, "force_max": done.force_max}
         if "stiffness" in names:
             row.update({f"kp_{a}": v for a, v in zip("xyz", fields["stiffness"][:3])})
             row.update({f"zeta_{a}": v for a, v in zip("xyz", fields["damping_ratio"][:3])})

@@ -92,7 +92,7 @@ def main(args) -> int:
         _print_tables(plan)
         return 0
     if args.action == "sim-to-real":
-        from vicesbook.experiments.sim_to_real import stop_rule_lines, stop_rule_study
+        from vicesbook.campaign.sim_to_real import stop_rule_lines, stop_rule_study
         stop_rule_study(plan, args.preset)
         print("\n".join(stop_rule_lines(plan)))
         return 0

@@ -12,7 +12,7 @@ from vicesbook.campaign import reanalysis, revised
 from vicesbook.campaign.findings import _Data, _skipped_note
 from vicesbook.campaign.plan import Plan
 from vicesbook.campaign.tables import _provenance
-from vicesbook.experiments.sim_to_real import stop_rule_lines
+from vicesbook.campaign.sim_to_real import stop_rule_lines
 
 
 def _report_number(x: float, steps: bool = False) -> str:

@@ -17,7 +17,7 @@ the physics. :class:`CompiledPeriod` runs the same period with one Python call:
    :func:`vicesbook.control.kernels.ee_impedance_torque`) and records, per substep, what
    the task's meters need: the torque, ``sum |tau|`` and ``sum |tau - h|``, the tool position,
    contact forces between geom sets (sum of magnitudes, as
-   :meth:`vicesbook.tasks.base.ContactForceMeter.measure`, and the normal components) and the
+   :meth:`vicesbook.tasks.meters.ContactForceMeter.measure`, and the normal components) and the
    pose of chosen geoms.
 
 The kernel reads the contacts (``mjData.ncon`` and the ``mjData.contact`` array) from raw memory.
@@ -173,11 +173,11 @@ class CompiledPeriod:
     Args:
         controller: the arm's controller (its action space must use ``backend="compiled"``).
         meters: pairs of boolean geom masks ``(in_a, in_b)`` (length ``ngeom``), e.g. from
-            :class:`~vicesbook.tasks.base.ContactForceMeter`; the contacts between the two sets
+            :class:`~vicesbook.tasks.meters.ContactForceMeter`; the contacts between the two sets
             are measured at every substep.
         record_geoms: geom ids whose pose is recorded at every substep.
         contact_torque_lever: m; a contact torque tau counts as the force tau / lever (see
-            :data:`vicesbook.tasks.base.CONTACT_TORQUE_LEVER`).
+            :data:`vicesbook.constants.CONTACT_TORQUE_LEVER`).
     """
 
     def __init__(self, controller, meters=(), record_geoms=(),

@@ -23,7 +23,7 @@ dynamics model (Franka's) is not the robot itself. The proxy reproduces that spl
   compensation and joint damping of 10 N m s/rad; the task ends the episode at the end of that
   control step.
 
-Only ``panda_real`` builds this controller (:func:`~vicesbook.control.loop.build_controller`
+Only ``panda_real`` builds this controller (:func:`~vicesbook.control.build_controller`
 picks it when the arm's spec has a ``real_proxy``); the simulated arms run
 :class:`~vicesbook.control.loop.ArmController` unchanged. The noise is seeded per episode from
 the task's random state (:meth:`~RealProxyController.begin_episode`), so an episode is

@@ -73,8 +73,13 @@ class Grid:
         return Path(self.runs_dir) if self.runs_dir else sweeps_dir() / self.name
 
     def run_dir(self, run: dict) -> Path:
-        return (self.runs_root() / run["task"] / run["action_space"] / run["robot"]
-                / f"s{run['seed']}")
+        """``<runs root>/<task>/<action_space>/<robot>/s<seed>``; a run that an older sweep
+        wrote as ``.../seed<seed>`` (the name before the campaign's layout) keeps its folder, so
+        that it is still skipped or resumed."""
+        folder = self.runs_root() / run["task"] / run["action_space"] / run["robot"]
+        old = folder / f"seed{run['seed']}"
+        return old if old.is_dir() and not (folder / f"s{run['seed']}").exists() \
+            else folder / f"s{run['seed']}"
 
 
 def sweeps_dir() -> Path:

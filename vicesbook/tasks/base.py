@@ -111,6 +111,7 @@ class ControlledTask(composer.Task):
         self._arena.attach(self._arm).pos = BASE_POS
         # the sim-to-real proxy (panda_real) counts its safety stops too
         self._meters_class = Meters if self._arm.spec.real_proxy is None else ProxyMeters
+        self._stop_window = None  # set_safety_stop_window's, for every controller built here
         self._space_name = action_space
         self._space_options = dict(action_space_options or {})
         self.time_limit = time_limit
@@ -189,6 +190,8 @@ class ControlledTask(composer.Task):
         physics.forward()
         self.controller = build_controller(physics, self._arm, self._space_name, N_SUBSTEPS,
                                            profile=self.profile, **self._space_options)
+        if self._stop_window is not None:
+            self.controller.safety_stop_window = self._stop_window
         home = self.controller.home_state()
         self.ee_home = home.ee_pos_world.copy()
         self.ee_home_quat = home.ee_quat_world.copy()
@@ -252,6 +255,19 @@ class ControlledTask(composer.Task):
         # the sim-to-real proxy: its safety stop reads every force sample (and ends the episode)
         if ctrl.has_safety_stop and not m.safety_stops and ctrl.safety_check(force):
             m.safety_stops = 1
+
+    def set_safety_stop_window(self, seconds: float) -> None:
+        """The sim-to-real proxy's safety stop reads the contact force averaged over the last
+        ``seconds`` (see :class:`~vicesbook.control.real_proxy.RealProxyController`), from now
+        on and in every controller this task builds later (composer compiles the physics again,
+        and the task builds a new controller, at an environment's first reset)."""
+        if not self.controller.has_safety_stop:
+            raise ValueError(f"a safety-stop window needs the sim-to-real proxy (robot "
+                             f"'panda_real'); {self._arm.name!r} has no safety stop")
+        if not (np.isfinite(seconds) and seconds > 0):
+            raise ValueError(f"the safety-stop window must be > 0 s, got {seconds!r}")
+        self._stop_window = float(seconds)
+        self.controller.safety_stop_window = self._stop_window
 
     @property
     def compiled_period(self):

@@ -26,7 +26,7 @@ Reward per control step (terms in ``task.last_reward_terms``):
   touches the table (any contact force);
 * ``force`` (``force_penalty="lineage"``, the default): ``-FORCE_PER_NEWTON`` x the step's
   time-averaged force over the payload, ``mean_k F_k [F_k > 40 N]`` over the 25 physics steps k,
-  F the summed contact-force magnitude of :mod:`vicesbook.tasks.base`. This is the form of the
+  F the summed contact-force magnitude of :mod:`vicesbook.tasks.meters`. This is the form of the
   paper's code lineage (its wiping environment subtracts ``excess_force_penalty_mul *
   total_force`` in every step whose force exceeds ``pressure_threshold_max``, 0.05 per N with 50
   per wiped element): the *whole* force is penalised once the threshold is exceeded, 0.001 per
@@ -44,7 +44,7 @@ Reward per control step (terms in ``task.last_reward_terms``):
 * ``unsafe``: ``-UNSAFE_PENALTY`` at a joint limit or an arm-link (non-tool) contact with the
   table, and the episode terminates;
 * ``diverged``: ``-DIVERGENCE_PENALTY`` = ``-UNSAFE_PENALTY`` if the physics diverges (the episode
-  ends and counts as a failure, see :mod:`vicesbook.tasks.base`).
+  ends and counts as a failure, see :mod:`vicesbook.tasks.meters`).
 
 Success (paper): the fraction of elements wiped.
 
