@@ -233,10 +233,11 @@ def test_budgeted_run_stops_cleanly_and_a_second_run_finishes_it_exactly(tmp_pat
     steps = 60_000  # 600 iterations of 100 steps: more than the first budget allows
     plan = _plan(tmp_path / "a", TOY_BODY.format(steps=steps), seeds="[0]")
     start = time.time()
-    run_campaign(hours=9 / 3600, plan=plan, verbose=False)
+    # 20 s: on a loaded machine the item's process alone takes ~6 s to import what it needs
+    run_campaign(hours=20 / 3600, plan=plan, verbose=False)
     # the budget, plus starting the item (slower on a loaded machine); that it stopped early
     # is the metrics' length below
-    assert time.time() - start < 9 + 30
+    assert time.time() - start < 20 + 30
     assert not (plan.root / "tables.json").exists()  # it runs items only: no tables
     run_dir = plan.runs_dir / "phase1" / "toy" / "vices" / "s0"
     assert not (run_dir / "done.json").exists() and (run_dir / "checkpoint.pt").exists()
