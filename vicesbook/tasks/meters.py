@@ -283,7 +283,6 @@ class StepMeters:
     def __init__(self, n_substeps: int) -> None:
         self.n_substeps = int(n_substeps)
         self.ee_pos = np.zeros((self.n_substeps, 3))
-        self.start_energy = 0.0
         self.begin(0.0)
 
     def begin(self, energy: float) -> None:
