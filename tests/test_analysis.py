@@ -276,3 +276,38 @@ def test_plot_ablation_draws_both_profiles_at_their_means_and_cis_and_marks_neve
     assert steps.get_title() == "steps to level\ndifference -\n"
     with pytest.raises(ValueError, match="ablation table is empty"):
         plots.plot_ablation(pd.DataFrame())
+
+
+def test_seed_sets_read_each_column_and_keep_the_presets_apart():
+    plan = load_plan()
+    sets = analysis.seed_sets(plan)
+    names = [s["name"] for s in sets]
+    assert names[0] == "tranche 1, seeds 0-2" and sets[0]["seeds"] == [0, 1, 2]
+    assert names[1:] == [c["name"] for c in plan.data["tranche2"]["columns"]]
+    lineage = next(s for s in sets if s["phases"])
+    # seeds 0 and 3 of paper_text (phase1, phase2) and seed 0 of lineage (lineage_phase1, 2)
+    ev = pd.concat([_evals({(p, "panda", s): [1.0]}) for p, s in
+                    [("phase1", 0), ("phase2", 0), ("phase1", 3), ("phase2", 3),
+                     ("lineage_phase1", 0), ("lineage_phase2", 0)]], ignore_index=True)
+    first = analysis.in_seed_set(ev, sets[0], sets)
+    assert sorted(zip(first["phase"], first["train_seed"])) == [("phase1", 0), ("phase2", 0)]
+    new = analysis.in_seed_set(ev, sets[1], sets)
+    assert sorted(zip(new["phase"], new["train_seed"])) == [("phase1", 3), ("phase2", 3)]
+    assert len(analysis.in_seed_set(ev, sets[2], sets)) == 4  # paper_text 0-4: no lineage row
+    lin = analysis.in_seed_set(ev, lineage, sets)
+    # the lineage tables renamed to the claims' phases, so the same functions read them
+    assert sorted(zip(lin["phase"], lin["train_seed"])) == [("phase1", 0), ("phase2", 0)]
+    stacked = analysis.by_seed_set(ev, analysis.energy_phase_table, plan)
+    assert stacked.groupby("seed_set")["n_seeds_both"].sum().to_dict() == {
+        names[0]: 1, names[1]: 1, names[2]: 2, lineage["name"]: 1}
+
+
+def test_energy_change_per_seed_is_the_table_s_mean():
+    ev = _evals({("phase1", "panda", 0): [1.0], ("phase1", "panda", 1): [1.0],
+                 ("phase1", "panda", 2): [1.0], ("phase2", "panda", 0): [1.0],
+                 ("phase2", "panda", 1): [0.5]})
+    seeds = analysis.energy_change_per_seed(ev)
+    assert seeds["train_seed"].tolist() == [0, 1]  # seed 2 has no phase 2
+    np.testing.assert_allclose(seeds["energy_change_abs"], [-20.0, -40.0])
+    np.testing.assert_allclose(seeds["energy_change_abs"].mean(),
+                               analysis.energy_phase_table(ev).iloc[0]["energy_change_abs"])

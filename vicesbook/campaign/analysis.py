@@ -250,6 +250,53 @@ def per_seed(evaluations: pd.DataFrame, value: str, by: tuple[str, ...] = ("phas
     return pd.concat([g.mean(), g.size().rename("episodes")], axis=1).reset_index()
 
 
+def seed_sets(plan: Plan | None = None) -> list[dict]:
+    """The seed sets the findings read, in order: tranche 1 (the plan's ``defaults.seeds``,
+    phases by name), then each of ``[[tranche2.columns]]``. Each is a dict: ``name``,
+    ``seeds``, ``phases`` (a claim's phase -> the phase table it reads; empty: the same name),
+    ``unseen``."""
+    from vicesbook.campaign.revised import columns
+    plan = plan or load_plan()
+    seeds = list(plan.seeds)
+    first = {"name": f"tranche 1, seeds {seeds[0]}-{seeds[-1]}", "seeds": seeds, "phases": {},
+             "unseen": True}
+    return [first, *({"name": c["name"], "seeds": list(c["seeds"]),
+                      "phases": dict(c.get("phases", {})), "unseen": bool(c.get("unseen"))}
+                     for c in columns(plan))]
+
+
+def in_seed_set(frame: pd.DataFrame, seed_set: dict, sets: list[dict],
+                seed_column: str = "train_seed") -> pd.DataFrame:
+    """The rows of ``frame`` (with ``phase`` and ``seed_column``) that ``seed_set`` reads, their
+    phases renamed to the claims' names (``lineage_phase1`` -> ``phase1``), and a ``seed_set``
+    column. A set without a phase map reads no phase that another set maps (``sets``: all of
+    them, from :func:`seed_sets`), so the paper_text sets never read the lineage tables."""
+    if frame.empty:
+        return frame.assign(seed_set=pd.Series(dtype=str))
+    mapped = {table for s in sets for table in s["phases"].values()}
+    if seed_set["phases"]:
+        rename = {table: claim for claim, table in seed_set["phases"].items()}
+        rows = frame[frame["phase"].isin(list(rename))]
+    else:
+        rename = {}
+        rows = frame[~frame["phase"].isin(list(mapped))]
+    rows = rows[rows[seed_column].isin(seed_set["seeds"])]
+    return rows.assign(phase=rows["phase"].replace(rename), seed_set=seed_set["name"])
+
+
+def by_seed_set(frame: pd.DataFrame, fn: Callable[[pd.DataFrame], pd.DataFrame],
+                plan: Plan | None = None, seed_column: str = "train_seed") -> pd.DataFrame:
+    """``fn`` applied to each seed set's rows (:func:`in_seed_set`), the results stacked with a
+    ``seed_set`` column, in :func:`seed_sets` order (a set with no rows gives no rows)."""
+    sets = seed_sets(plan)
+    parts = []
+    for s in sets:
+        rows = in_seed_set(frame, s, sets, seed_column)
+        if not rows.empty:
+            parts.append(fn(rows.drop(columns="seed_set")).assign(seed_set=s["name"]))
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+
 def transfer_table(evaluations: pd.DataFrame, value: str = "success",
                    phase: str = "phase1") -> pd.DataFrame:
     """Per task, action space and robot: the mean over seeds of each run's mean ``value``, the
@@ -295,6 +342,21 @@ def energy_phase_table(evaluations: pd.DataFrame, task: str = "path_following",
                      "abs_t_low": t_low, "abs_t_high": t_high, "n_seeds_before": len(b),
                      "n_seeds_both": len(both)})
     return pd.DataFrame(rows)
+
+
+def energy_change_per_seed(evaluations: pd.DataFrame, task: str = "path_following",
+                           before: str = "phase1", after: str = "phase2",
+                           robot: str = "panda") -> pd.DataFrame:
+    """The values behind :func:`energy_phase_table`'s ``energy_change_abs``: per action space
+    and seed evaluated in both phases, the evaluation energy before and after, and the change
+    (after - before, N m s)."""
+    ev = select(evaluations, task=task, robot=robot)
+    runs = per_seed(ev, "energy")
+    b = runs[runs.phase == before].set_index(["action_space", "train_seed"])["energy"]
+    a = runs[runs.phase == after].set_index(["action_space", "train_seed"])["energy"]
+    both = pd.concat([b.rename("energy_before"), a.rename("energy_after")], axis=1,
+                     join="inner").reset_index()
+    return both.assign(energy_change_abs=both["energy_after"] - both["energy_before"])
 
 
 def stiffness_rise(trace: pd.DataFrame, via_points: np.ndarray, window: int = 10,
