@@ -877,3 +877,19 @@ seeds = [1]
     with pytest.raises(ValueError, match="unknown phase.*phase9"):
         training_items(_plan(tmp_path / "bad", PHASE2_BODY.format(
             need=0.5, claim=PHASE2_CLAIM) + arm.replace('"phase2"]', '"phase9"]'), seeds="[0]"))
+
+
+def test_tables_read_older_runs_columns_under_today_s_names(tmp_path):
+    """metrics.csv and eval_<robot>.csv written before ``force_mean`` became ``force_mean_all``
+    (the same number) read under today's name; a table with both keeps one column."""
+    from vicesbook.experiments.rundir import read_evaluation, read_metrics
+    old = tmp_path / "metrics.csv"
+    old.write_text("iteration,episode/force_mean,episode/success\n0,1.5,0.0\n1,2.5,1.0\n")
+    table = read_metrics(old)
+    assert list(table.columns) == ["iteration", "episode/force_mean_all", "episode/success"]
+    assert table["episode/force_mean_all"].tolist() == [1.5, 2.5]
+    both = tmp_path / "eval_panda.csv"
+    both.write_text("episode,force_mean_all,force_mean,success\n0,3.0,3.0,1.0\n1,,4.0,0.0\n")
+    ev = read_evaluation(both)
+    assert list(ev.columns) == ["episode", "force_mean_all", "success"]
+    assert ev["force_mean_all"].tolist() == [3.0, 4.0]

@@ -16,7 +16,8 @@ import pandas as pd
 from vicesbook.campaign.plan import Plan, _eval_path, _phase_steps, training_items, work_items
 from vicesbook.campaign.state import _env_steps_done, item_state
 from vicesbook.experiments.provenance import code_version, software
-from vicesbook.experiments.rundir import atomic_write_text, read_json
+from vicesbook.experiments.rundir import (atomic_write_text, read_evaluation, read_json,
+                                         read_metrics)
 
 FINAL_WINDOW = 10  # iterations averaged for a run's final training-curve values
 
@@ -76,7 +77,7 @@ def runs_table(plan: Plan) -> pd.DataFrame:
                "run_dir": str(run_dir.relative_to(plan.root))}
         metrics = run_dir / "metrics.csv"
         if metrics.exists():
-            table = pd.read_csv(metrics)
+            table = read_metrics(metrics)  # today's column names, for runs of older code too
             row["code_versions"] = _row_versions(table)
             tail = table.tail(FINAL_WINDOW)
             for col in tail.columns:
@@ -85,7 +86,7 @@ def runs_table(plan: Plan) -> pd.DataFrame:
         for robot in plan.data.get("transfer", {}).get("robots", []):
             ev = run_dir / f"eval_{robot}.csv"
             if ev.exists():
-                t = pd.read_csv(ev)
+                t = read_evaluation(ev)
                 for key in ("success", "return", "energy", "force_mean_contact"):
                     if key in t:
                         row[f"eval_{robot}_{key}"] = float(t[key].mean())
@@ -98,7 +99,7 @@ def curves_table(plan: Plan) -> pd.DataFrame:
     for item in training_items(plan):
         metrics = item.run_dir(plan) / "metrics.csv"
         if metrics.exists():
-            t = pd.read_csv(metrics)
+            t = read_metrics(metrics)
             t.insert(0, "run", item.run_id)
             t.insert(1, "phase", item.phase)
             t["profile"] = item.profile
@@ -112,6 +113,6 @@ def curves_table(plan: Plan) -> pd.DataFrame:
 
 
 def evaluations_table(plan: Plan) -> pd.DataFrame:
-    parts = [pd.read_csv(p) for it in work_items(plan) if it.kind == "eval"
+    parts = [read_evaluation(p) for it in work_items(plan) if it.kind == "eval"
              for p in [_eval_path(plan, it)] if p.exists()]
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()

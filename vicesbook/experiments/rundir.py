@@ -103,6 +103,9 @@ LEGACY_TASK_DEFAULTS = {"wiping": {"force_penalty": "excess"}}  # the default be
 # (``episode/force_mean`` was the mean force over every substep, free motion included, under a
 # name that read as the paper's mean force in contact, ``episode/force_mean_contact``)
 RENAMED_METRICS = {"episode/force_mean": "episode/force_mean_all"}
+# eval_<robot>.csv columns likewise: ``force_mean`` was the episode summary's alias of
+# ``force_mean_all`` (the same number, written beside it until the alias was removed)
+RENAMED_EVALUATION_COLUMNS = {"force_mean": "force_mean_all"}
 
 
 def upgrade_checkpoint(ckpt: dict) -> dict:
@@ -131,8 +134,17 @@ def read_metrics(path: str | Path) -> pd.DataFrame:
     """A run's ``metrics.csv`` with today's column names (``RENAMED_METRICS``): tables written
     before a rename read as new ones (a table with both names keeps the new one, filled in from
     the old where empty)."""
-    table = pd.read_csv(path)
-    for old, new in RENAMED_METRICS.items():
+    return _renamed(pd.read_csv(path), RENAMED_METRICS)
+
+
+def read_evaluation(path: str | Path) -> pd.DataFrame:
+    """An ``eval_<robot>.csv`` with today's column names (``RENAMED_EVALUATION_COLUMNS``), as
+    :func:`read_metrics` reads a ``metrics.csv``."""
+    return _renamed(pd.read_csv(path), RENAMED_EVALUATION_COLUMNS)
+
+
+def _renamed(table: pd.DataFrame, renames: dict[str, str]) -> pd.DataFrame:
+    for old, new in renames.items():
         if old not in table:
             continue
         if new in table:
