@@ -135,18 +135,27 @@ class ActionSpace:
         return np.tile(np.asarray(end, dtype=float), (self.n_substeps,) + (1,) * np.ndim(end))
 
     # --- layout -------------------------------------------------------------------------------
+    def _field_layout(self) -> tuple[int, dict[str, slice], tuple[slice, ...]]:
+        """``(dim, layout, slices)`` of ``self.fields``, computed once per fields tuple (the
+        action path reads them at every control step)."""
+        cached = self.__dict__.get("_layout_cache")
+        if cached is None or cached[0] is not self.fields:
+            out, start = {}, 0
+            for f in self.fields:
+                out[f.name] = slice(start, start + f.size)
+                start += f.size
+            cached = (self.fields, start, out, tuple(out.values()))
+            self._layout_cache = cached
+        return cached[1:]
+
     @property
     def dim(self) -> int:
-        return sum(f.size for f in self.fields)
+        return self._field_layout()[0]
 
     @property
     def layout(self) -> dict[str, slice]:
         """Field name -> slice of the action vector."""
-        out, start = {}, 0
-        for f in self.fields:
-            out[f.name] = slice(start, start + f.size)
-            start += f.size
-        return out
+        return dict(self._field_layout()[1])
 
     def field(self, name: str) -> Field:
         for f in self.fields:
@@ -158,15 +167,16 @@ class ActionSpace:
     def validate(self, action) -> np.ndarray:
         """Check shape and finiteness; clip to [-1, 1] (documented behaviour)."""
         a = np.asarray(action, dtype=float)
-        if a.shape != (self.dim,):
+        dim, _, slices = self._field_layout()
+        if a.shape != (dim,):
             raise ValueError(f"action space {self.name!r} expects an action of shape "
-                             f"({self.dim},) = {self.describe_layout()}; got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            bad = [f.name for f, s in zip(self.fields, self.layout.values())
-                   if not np.all(np.isfinite(a[s]))]
+                             f"({dim},) = {self.describe_layout()}; got shape {a.shape}")
+        if not np.isfinite(a).all():
+            bad = [f.name for f, s in zip(self.fields, slices) if not np.isfinite(a[s]).all()]
             raise ValueError(f"action for {self.name!r} contains NaN or inf in field(s) "
                              f"{', '.join(bad)}")
-        return np.clip(a, -1.0, 1.0)
+        # np.clip's value for finite input, without its wrapper's cost
+        return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def describe_layout(self) -> str:
         return " + ".join(f"{f.name}[{f.size}]" for f in self.fields)
@@ -174,7 +184,7 @@ class ActionSpace:
     def decode(self, action) -> dict[str, np.ndarray]:
         """Validated action -> {field name: physical value}."""
         a = self.validate(action)
-        return {f.name: f.to_physical(a[s]) for f, s in zip(self.fields, self.layout.values())}
+        return {f.name: f.to_physical(a[s]) for f, s in zip(self.fields, self._field_layout()[2])}
 
     def encode(self, **values) -> np.ndarray:
         """Physical values per field -> normalised action (omitted fields: their zero action)."""

@@ -32,6 +32,11 @@ class Field:
             raise ValueError(f"field {self.name!r}: unknown scale {self.scale!r}; choose linear, log")
         if self.scale == "log" and np.any(self.low <= 0):
             raise ValueError(f"field {self.name!r}: a log scale needs low > 0")
+        # to_physical's constants (the same floats it computed at every call before)
+        base, top = ((np.log(self.low), np.log(self.high)) if self.scale == "log"
+                     else (self.low, self.high))
+        object.__setattr__(self, "_base", base)
+        object.__setattr__(self, "_span", top - base)
 
     @property
     def size(self) -> int:
@@ -41,8 +46,8 @@ class Field:
         """Map normalised actions in [-1, 1] to physical values."""
         u = 0.5 * (np.asarray(a, dtype=float) + 1.0)
         if self.scale == "log":
-            return np.exp(np.log(self.low) + u * (np.log(self.high) - np.log(self.low)))
-        return self.low + u * (self.high - self.low)
+            return np.exp(self._base + u * self._span)
+        return self._base + u * self._span
 
     def to_action(self, value: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`to_physical` (values outside the range map outside [-1, 1])."""

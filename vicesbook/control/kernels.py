@@ -239,6 +239,18 @@ def ee_impedance_torque(jac, lambda_inv, mass, bias, q, qdot, twist, ee_pos, ee_
         out[j] = v
 
 
+# --- the meters ---------------------------------------------------------------------------------
+@cached_njit
+def add_in_order(total0, total1, values):
+    """``(total0 + values[0, 0] + values[1, 0] + ..., total1 + values[0, 1] + ...)``, added one
+    by one in row order, as a Python loop would (the reference loop adds each substep's energy
+    as it comes; no pairwise summation)."""
+    for k in range(values.shape[0]):
+        total0 += values[k, 0]
+        total1 += values[k, 1]
+    return total0, total1
+
+
 # --- the plan's schedules (vicesbook.control.interpolation, compiled) --------------------------
 @cached_njit
 def quat_from_rotvec(rotvec, out):

@@ -56,6 +56,9 @@ class ArmController:
                   if self.profile.torque_limits == "datasheet" else arm.torque_limits)
         self.reader = StateReader.for_arm(physics, arm, limits, with_jdot=self.profile.jdot)
         self._model, self._data = physics.model.ptr, physics.data.ptr
+        # live views into the MjData (its arrays never move): read at every control step
+        self._warning_number = self._data.warning.number
+        self._qpos_view, self._qvel_view = self._data.qpos, self._data.qvel
         acts = physics.bind(arm.actuators)
         self._ctrl = slice(int(acts.element_id[0]), int(acts.element_id[-1]) + 1)
         if self._ctrl.stop - self._ctrl.start != len(arm.actuators):
@@ -204,11 +207,11 @@ class ArmController:
 
     def divergence_warnings(self) -> int:
         """How often MuJoCo has flagged a bad qpos / qvel / qacc (it then resets the state)."""
-        w = self._data.warning
-        return int(sum(w[i].number for i in _DIVERGENCE_WARNINGS))
+        n = self._warning_number
+        return int(sum(int(n[i]) for i in _DIVERGENCE_WARNINGS))
 
     def state_is_finite(self) -> bool:
-        return bool(np.isfinite(self._data.qpos).all() and np.isfinite(self._data.qvel).all())
+        return bool(np.isfinite(self._qpos_view).all() and np.isfinite(self._qvel_view).all())
 
 def free_space_controller(robot: str = "panda", action_space: str = "vices",
                           tool: str | None = None,

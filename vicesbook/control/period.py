@@ -212,29 +212,33 @@ class CompiledPeriod:
         self._arena_addr = int(arena)
         self._arena = _view(arena, ctypes.c_int32, narena // 4)
         self._keep = (d,)  # the views above point into d's memory
-
-    def run(self, plan) -> PeriodRecord:
-        """``mj_step1``, ``plan(state)`` on the reference state read, then the n substeps.
-        Returns the (reused) record; ``controller.last_torque`` is the last substep's torque."""
-        c = self.controller
-        m, d, r = c.model, c.data, c.reader
-        mujoco.mj_step1(m, d)
-        plan(r.read(d))
-        law = c.space.kernel_arguments()
-        rec, lay = self.record, self.layout
-        kernels.control_period(
+        rec = self.record
+        # the kernel's arguments but the law's, packed once: MjData's arrays never move, so
+        # the views stay valid for the period's life (the law's change at every plan)
+        self._args_before_law = (
             (m._address, d._address, c.n_substeps, self._dt),
             (d.qpos, d.qvel, d.qfrc_bias, d.site_xpos, d.site_xmat, d.geom_xpos, d.geom_xmat,
              d.ctrl),
             (c.ctrl_slice.start, r.site_id, r.site_body, r.qpos.start, r.dofs.start,
-             bool(c.profile.jdot), r.torque_limit),
-            tuple(law),
+             bool(c.profile.jdot), r.torque_limit))
+        self._args_after_law = (
             (self._ncon, self._contact_ptr, self._arena_addr, self._arena, lay.contact_size // 4,
              lay.geom1 // 4, lay.geom2 // 4, self._masks, self._lever, self._record_geoms),
             self._scratch,
             (rec.torque, rec.energy, rec.ee_pos, rec.force, rec.normal, rec.geom_pos,
              rec.geom_mat, rec.ncon),
             self._state)
+
+    def run(self, plan) -> PeriodRecord:
+        """``mj_step1``, ``plan(state)`` on the reference state read, then the n substeps.
+        Returns the (reused) record; ``controller.last_torque`` is the last substep's torque."""
+        c = self.controller
+        m, d = c.model, c.data
+        mujoco.mj_step1(m, d)
+        plan(c.reader.read(d))
+        rec = self.record
+        kernels.control_period(*self._args_before_law, tuple(c.space.kernel_arguments()),
+                               *self._args_after_law)
         if rec.ncon[0] != d.ncon:
             raise RuntimeError(f"the compiled period read {rec.ncon[0]} contacts (-1: outside the "
                                f"arena), MuJoCo reports {d.ncon}: mjData layout mismatch")

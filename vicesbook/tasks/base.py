@@ -192,6 +192,12 @@ class ControlledTask(composer.Task):
                                            profile=self.profile, **self._space_options)
         if self._stop_window is not None:
             self.controller.safety_stop_window = self._stop_window
+        r = self.controller.reader
+        d = physics.data.ptr
+        # live views of this physics' tool site and arm joints (MjData's arrays never move), read
+        # by the observables and after_step at every control step instead of physics.bind(...)
+        self._site_xpos, self._site_xmat = d.site_xpos[r.site_id], d.site_xmat[r.site_id]
+        self._arm_qpos = d.qpos[r.qpos]
         home = self.controller.home_state()
         self.ee_home = home.ee_pos_world.copy()
         self.ee_home_quat = home.ee_quat_world.copy()
@@ -323,7 +329,7 @@ class ControlledTask(composer.Task):
             m.success = 0.0
             self._terms = {}
             return
-        q = physics.bind(self._arm.joints).qpos
+        q = self._arm_qpos
         lo, hi = self._joint_range[:, 0], self._joint_range[:, 1]
         margin = self.joint_limit_margin
         self._joint_limit_now = bool(np.any((q < lo + margin) | (q > hi - margin)))
@@ -362,19 +368,19 @@ class ControlledTask(composer.Task):
 
     # --- observables ---------------------------------------------------------------------------
     def _make_observables(self) -> dict:
-        site = self._arm.ee_site
+        # the tool site's pose is read from after_compile's views of the task's physics
 
         def ee_pos(physics):  # task frame: base axes, origin at the tool's home position
-            return physics.bind(site).xpos - self.ee_home
+            return self._site_xpos - self.ee_home
 
         def ee_ori(physics):  # R R_home^T, first two columns: identity at home, continuous
-            rel = physics.bind(site).xmat.reshape(3, 3) @ self._ee_home_rot.T
+            rel = self._site_xmat.reshape(3, 3) @ self._ee_home_rot.T
             return np.concatenate((rel[:, 0], rel[:, 1]))
 
         def ee_vel(physics):
             vel = np.empty(6)
             mujoco.mj_objectVelocity(physics.model.ptr, physics.data.ptr, mujoco.mjtObj.mjOBJ_SITE,
-                                     physics.model.name2id(site.full_identifier, "site"), vel, 0)
+                                     self.controller.reader.site_id, vel, 0)
             return np.concatenate((vel[3:], vel[:3]))  # [v; w], world-aligned = base-aligned
 
         obs = {"ee_pos": observable.Generic(ee_pos), "ee_ori": observable.Generic(ee_ori),

@@ -15,14 +15,24 @@ of its private methods, both kept here and nowhere else:
   updater minus its per-substep scan (it reads composer's ``_step_counter`` and
   ``_enabled_list``, and advances the counter where it skips).
 
+And where the step runs compiled, :meth:`ControlledEnvironment.step` runs composer's
+``Environment.step`` body itself (:meth:`ControlledEnvironment._compiled_step`): the same hooks,
+updates, reward, discount and termination in the same order, without the loop over 25 substeps
+of which 24 would only count. It reads composer's ``_hooks``, ``_physics_proxy``,
+``_random_state``, ``_observation_updater``, ``_n_sub_steps``, ``_time_limit``,
+``_reset_next_step`` and ``_raise_exception_on_physics_error``.
+
 Both were checked against dm-control 1.0.52 (``environment.txt`` pins it); the tests of
 ``tests/test_period.py`` and ``tests/test_tasks.py`` fail if composer changes either contract.
 """
 
 from __future__ import annotations
 
+import dm_env
+from absl import logging
 from dm_control import composer
 from dm_control.composer import observation
+from dm_control.rl import control
 from dm_control.composer.environment import ObservationPadding
 
 from vicesbook.tasks.base import ControlledTask
@@ -108,7 +118,10 @@ class ControlledEnvironment(composer.Environment):
         # inside the kernel would end the process; on the reference loop it raises)
         self._compiled_now = self.uses_compiled_period and task.compiled_period.has_headroom()
         diverged_before = task.meters.diverged
-        timestep = super().step(action)
+        if self._compiled_now and not self._reset_next_step:
+            timestep = self._compiled_step(action)
+        else:
+            timestep = super().step(action)
         if task.meters.diverged and not diverged_before:
             # composer ended the episode with reward 0 and discount 0: charge the penalty instead
             penalty = task.divergence_penalty()
@@ -116,6 +129,38 @@ class ControlledEnvironment(composer.Environment):
             task.last_reward_terms = {"diverged": -penalty}
             timestep = timestep._replace(reward=-penalty)
         return timestep
+
+    def _compiled_step(self, action):
+        """composer's ``Environment.step`` (dm-control 1.0.52) for a compiled control step: the
+        period is one call, the updater advances past the n - 1 substeps where nothing is due
+        at once, and the divergence the period found is raised where composer's loop would."""
+        task, updater = self._task, self._observation_updater
+        self._hooks.before_step(self._physics_proxy, action, self._random_state)
+        updater.prepare_for_next_control_step()
+        try:
+            task.control_period(self._physics)
+            updater.advance(self._n_sub_steps - 1)
+            task.end_period()
+            physics_is_divergent = False
+        except control.PhysicsError as e:
+            if self._raise_exception_on_physics_error:
+                raise
+            logging.warning(e)
+            physics_is_divergent = True
+        self._hooks.after_step(self._physics_proxy, self._random_state)
+        updater.update()
+        if physics_is_divergent:
+            reward, discount, terminating = 0.0, 0.0, True
+        else:
+            reward = task.get_reward(self._physics_proxy)
+            discount = task.get_discount(self._physics_proxy)
+            terminating = (task.should_terminate_episode(self._physics_proxy)
+                           or self._physics.time() >= self._time_limit)
+        obs = updater.get_observation()
+        if not terminating:
+            return dm_env.TimeStep(dm_env.StepType.MID, reward, discount, obs)
+        self._reset_next_step = True
+        return dm_env.TimeStep(dm_env.StepType.LAST, reward, discount, obs)
 
     def _substep(self, action) -> None:
         k = self._substep_index
@@ -160,3 +205,11 @@ class _Updater(observation.Updater):
             self._schedule_next()
         else:
             self._step_counter += 1
+
+    def advance(self, n: int) -> None:
+        """``n`` calls of :meth:`update`: at once where none of them has an observable due."""
+        if self._next_due is not None and self._step_counter + n < self._next_due:
+            self._step_counter += n
+        else:
+            for _ in range(n):
+                self.update()

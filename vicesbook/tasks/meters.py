@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from vicesbook.constants import CONTACT_TORQUE_LEVER, PAYLOAD
+from vicesbook.control import kernels
 from vicesbook.robots.arm import PHYSICS_TIMESTEP
 
 FORCE_LOG_CAPACITY = 8192  # substeps of contact force preallocated per episode (grows if needed)
@@ -84,9 +85,9 @@ class Meters:
         """The substeps of a compiled period: ``energy`` (k, 2) the kernel's ``sum |tau| dt`` and
         ``sum |tau - h| dt`` per substep (added in order, as the reference adds them), and
         ``forces`` (k,) their contact forces, N."""
-        for k in range(len(energy)):
-            self.energy += energy[k, 0]
-            self.energy_above_gravity += energy[k, 1]
+        e, g = kernels.add_in_order(float(self.energy), float(self.energy_above_gravity), energy)
+        # numpy floats, as ``+=`` of the record's entries made them
+        self.energy, self.energy_above_gravity = np.float64(e), np.float64(g)
         self.record_forces(forces)
 
     def record_force(self, force: float) -> None:
@@ -311,6 +312,10 @@ class StepMeters:
         self.start_energy = energy
         self.ee_pos[:len(ee_pos)] = ee_pos
         contact = forces > 0.0
+        if not contact.any():  # no contact in the step: what the lines below give, at once
+            self.contact_substeps, self.force_max = 0, 0.0
+            self.force_excess = self.force_over = 0.0
+            return
         self.contact_substeps = int(contact.sum())
         self.force_max = float(forces[contact].max()) if contact.any() else 0.0
         over = forces[forces > PAYLOAD]
