@@ -171,12 +171,12 @@ class ActionSpace:
         if a.shape != (dim,):
             raise ValueError(f"action space {self.name!r} expects an action of shape "
                              f"({dim},) = {self.describe_layout()}; got shape {a.shape}")
-        if not np.isfinite(a).all():
+        out = np.empty(dim)
+        if not kernels.clip_unit(a, out):  # np.clip(a, -1, 1), compiled, and a finiteness check
             bad = [f.name for f, s in zip(self.fields, slices) if not np.isfinite(a[s]).all()]
             raise ValueError(f"action for {self.name!r} contains NaN or inf in field(s) "
                              f"{', '.join(bad)}")
-        # np.clip's value for finite input, without its wrapper's cost
-        return np.minimum(np.maximum(a, -1.0), 1.0)
+        return out
 
     def describe_layout(self) -> str:
         return " + ".join(f"{f.name}[{f.size}]" for f in self.fields)

@@ -239,6 +239,32 @@ def ee_impedance_torque(jac, lambda_inv, mass, bias, q, qdot, twist, ee_pos, ee_
         out[j] = v
 
 
+# --- checks on the step's path ------------------------------------------------------------------
+@cached_njit
+def clip_unit(a, out):
+    """``out = min(max(a, -1), 1)`` elementwise (``np.clip(a, -1, 1)`` for finite ``a``);
+    returns whether every entry of ``a`` is finite (``out`` is then meaningless)."""
+    finite = True
+    for i in range(a.shape[0]):
+        v = a[i]
+        if not math.isfinite(v):
+            finite = False
+        out[i] = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+    return finite
+
+
+@cached_njit
+def all_finite(a, b):
+    """Whether every entry of the 1-d arrays ``a`` and ``b`` is finite."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    for i in range(b.shape[0]):
+        if not math.isfinite(b[i]):
+            return False
+    return True
+
+
 # --- the meters ---------------------------------------------------------------------------------
 @cached_njit
 def add_in_order(total0, total1, values):

@@ -13,13 +13,15 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
+from vicesbook.control import kernels
 from vicesbook.control.action_spaces import N_SUBSTEPS, ActionSpace, make_action_space
 from vicesbook.control.profile import ControllerProfile, resolve_profile
 from vicesbook.control.state import RobotState, StateReader
 from vicesbook.robots.arm import Arm, free_space_model
 
-_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                        mujoco.mjtWarning.mjWARN_BADQACC)
+_DIVERGENCE_WARNINGS = (int(mujoco.mjtWarning.mjWARN_BADQPOS),
+                        int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                        int(mujoco.mjtWarning.mjWARN_BADQACC))
 
 
 class ArmController:
@@ -207,11 +209,11 @@ class ArmController:
 
     def divergence_warnings(self) -> int:
         """How often MuJoCo has flagged a bad qpos / qvel / qacc (it then resets the state)."""
-        n = self._warning_number
-        return int(sum(int(n[i]) for i in _DIVERGENCE_WARNINGS))
+        n, (a, b, c) = self._warning_number, _DIVERGENCE_WARNINGS
+        return int(n[a]) + int(n[b]) + int(n[c])
 
     def state_is_finite(self) -> bool:
-        return bool(np.isfinite(self._qpos_view).all() and np.isfinite(self._qvel_view).all())
+        return bool(kernels.all_finite(self._qpos_view, self._qvel_view))
 
 def free_space_controller(robot: str = "panda", action_space: str = "vices",
                           tool: str | None = None,

@@ -198,6 +198,7 @@ class ControlledTask(composer.Task):
         # by the observables and after_step at every control step instead of physics.bind(...)
         self._site_xpos, self._site_xmat = d.site_xpos[r.site_id], d.site_xmat[r.site_id]
         self._arm_qpos = d.qpos[r.qpos]
+        self._mj = (physics.model.ptr, d, d.warning.number)  # for _forward
         home = self.controller.home_state()
         self.ee_home = home.ee_pos_world.copy()
         self.ee_home_quat = home.ee_quat_world.copy()
@@ -321,8 +322,20 @@ class ControlledTask(composer.Task):
             self.meters.diverged = True
             raise control.PhysicsError("physics diverged (MuJoCo flagged a bad qpos/qvel/qacc)")
 
+    def _forward(self, physics) -> None:
+        """``physics.forward()``, without dm_control's bookkeeping around ``mj_forward`` where
+        MuJoCo flags nothing: a forward that raises a warning counter is undone (the counters)
+        and repeated by ``physics.forward()``, which reports it as it always has (the state is
+        the same, so the repeat computes the same)."""
+        model, data, warnings = self._mj
+        before = warnings.copy()
+        mujoco.mj_forward(model, data)
+        if (warnings > before).any():
+            warnings[:] = before
+            physics.forward()
+
     def after_step(self, physics, random_state) -> None:
-        physics.forward()  # observations and rewards see the final state of this control step
+        self._forward(physics)  # observations and rewards see the final state of this step
         m = self.meters
         m.steps += 1
         if m.diverged:  # MuJoCo has reset the state: nothing to score; a divergence is a failure
