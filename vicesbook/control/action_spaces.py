@@ -138,13 +138,24 @@ class ActionSpace:
     def _field_layout(self) -> tuple[int, dict[str, slice], tuple[slice, ...]]:
         """``(dim, layout, slices)`` of ``self.fields``, computed once per fields tuple (the
         action path reads them at every control step)."""
+        return self._layout()[:3]
+
+    def _layout(self) -> tuple:
+        """``(dim, layout, slices, base, span, linear)``: :meth:`_field_layout`, plus the linear
+        fields' ``low`` and ``high - low`` laid out as the action (log fields: 0, 0) and which
+        fields are linear, for :meth:`decode`."""
         cached = self.__dict__.get("_layout_cache")
         if cached is None or cached[0] is not self.fields:
             out, start = {}, 0
             for f in self.fields:
                 out[f.name] = slice(start, start + f.size)
                 start += f.size
-            cached = (self.fields, start, out, tuple(out.values()))
+            linear = tuple(f.scale == "linear" for f in self.fields)
+            base, span = np.zeros(start), np.zeros(start)
+            for f, sl, lin in zip(self.fields, out.values(), linear):
+                if lin:
+                    base[sl], span[sl] = f.low, f.high - f.low
+            cached = (self.fields, start, out, tuple(out.values()), base, span, linear)
             self._layout_cache = cached
         return cached[1:]
 
@@ -184,7 +195,11 @@ class ActionSpace:
     def decode(self, action) -> dict[str, np.ndarray]:
         """Validated action -> {field name: physical value}."""
         a = self.validate(action)
-        return {f.name: f.to_physical(a[s]) for f, s in zip(self.fields, self._field_layout()[2])}
+        _, _, slices, base, span, linear = self._layout()
+        # the linear fields' Field.to_physical at once, element by element the same arithmetic
+        physical = base + (0.5 * (a + 1.0)) * span
+        return {f.name: physical[s] if lin else f.to_physical(a[s])
+                for f, s, lin in zip(self.fields, slices, linear)}
 
     def encode(self, **values) -> np.ndarray:
         """Physical values per field -> normalised action (omitted fields: their zero action)."""
