@@ -135,18 +135,38 @@ class ActionSpace:
         return np.tile(np.asarray(end, dtype=float), (self.n_substeps,) + (1,) * np.ndim(end))
 
     # --- layout -------------------------------------------------------------------------------
+    def _field_layout(self) -> tuple[int, dict[str, slice], tuple[slice, ...]]:
+        """``(dim, layout, slices)`` of ``self.fields``, computed once per fields tuple (the
+        action path reads them at every control step)."""
+        return self._layout()[:3]
+
+    def _layout(self) -> tuple:
+        """``(dim, layout, slices, base, span, linear)``: :meth:`_field_layout`, plus the linear
+        fields' ``low`` and ``high - low`` laid out as the action (log fields: 0, 0) and which
+        fields are linear, for :meth:`decode`."""
+        cached = self.__dict__.get("_layout_cache")
+        if cached is None or cached[0] is not self.fields:
+            out, start = {}, 0
+            for f in self.fields:
+                out[f.name] = slice(start, start + f.size)
+                start += f.size
+            linear = tuple(f.scale == "linear" for f in self.fields)
+            base, span = np.zeros(start), np.zeros(start)
+            for f, sl, lin in zip(self.fields, out.values(), linear):
+                if lin:
+                    base[sl], span[sl] = f.low, f.high - f.low
+            cached = (self.fields, start, out, tuple(out.values()), base, span, linear)
+            self._layout_cache = cached
+        return cached[1:]
+
     @property
     def dim(self) -> int:
-        return sum(f.size for f in self.fields)
+        return self._field_layout()[0]
 
     @property
     def layout(self) -> dict[str, slice]:
         """Field name -> slice of the action vector."""
-        out, start = {}, 0
-        for f in self.fields:
-            out[f.name] = slice(start, start + f.size)
-            start += f.size
-        return out
+        return dict(self._field_layout()[1])
 
     def field(self, name: str) -> Field:
         for f in self.fields:
@@ -158,15 +178,16 @@ class ActionSpace:
     def validate(self, action) -> np.ndarray:
         """Check shape and finiteness; clip to [-1, 1] (documented behaviour)."""
         a = np.asarray(action, dtype=float)
-        if a.shape != (self.dim,):
+        dim, _, slices = self._field_layout()
+        if a.shape != (dim,):
             raise ValueError(f"action space {self.name!r} expects an action of shape "
-                             f"({self.dim},) = {self.describe_layout()}; got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            bad = [f.name for f, s in zip(self.fields, self.layout.values())
-                   if not np.all(np.isfinite(a[s]))]
+                             f"({dim},) = {self.describe_layout()}; got shape {a.shape}")
+        out = np.empty(dim)
+        if not kernels.clip_unit(a, out):  # np.clip(a, -1, 1), compiled, and a finiteness check
+            bad = [f.name for f, s in zip(self.fields, slices) if not np.isfinite(a[s]).all()]
             raise ValueError(f"action for {self.name!r} contains NaN or inf in field(s) "
                              f"{', '.join(bad)}")
-        return np.clip(a, -1.0, 1.0)
+        return out
 
     def describe_layout(self) -> str:
         return " + ".join(f"{f.name}[{f.size}]" for f in self.fields)
@@ -174,7 +195,11 @@ class ActionSpace:
     def decode(self, action) -> dict[str, np.ndarray]:
         """Validated action -> {field name: physical value}."""
         a = self.validate(action)
-        return {f.name: f.to_physical(a[s]) for f, s in zip(self.fields, self.layout.values())}
+        _, _, slices, base, span, linear = self._layout()
+        # the linear fields' Field.to_physical at once, element by element the same arithmetic
+        physical = base + (0.5 * (a + 1.0)) * span
+        return {f.name: physical[s] if lin else f.to_physical(a[s])
+                for f, s, lin in zip(self.fields, slices, linear)}
 
     def encode(self, **values) -> np.ndarray:
         """Physical values per field -> normalised action (omitted fields: their zero action)."""
