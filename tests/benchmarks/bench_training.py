@@ -7,13 +7,17 @@ environments itself (``VecEnv(learner_steps=True)``): ``0`` in-process, ``2`` tw
 the learner (three busy processes), ``1+`` one worker and the learner (two). For each layout,
 interleaved over the repeats so that machine noise hits all alike, it measures (1) env-only
 samples/s: the same VecEnv stepped with random actions and no learner, and (2) PPO training
-samples/s (collection + update) on it. Targets: training >= 1,500 samples/s on door /
-vices with 2 cores, and >= 85 % of env-only. Writes data/benchmarks/training.csv.
+samples/s (collection + update) on it; and, in the same repeat, (3) raw physics: ``mj_step``
+x 25 of the task's scene on one core (no controller, no meters, no observations), the
+reference hosts' speeds are quoted against. Targets: training >= 1,500 samples/s on door /
+vices with 2 cores (on a host whose raw door physics runs ~4,400 periods/s: >= 0.34x raw), and
+>= 85 % of env-only. Writes data/benchmarks/training.csv.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -24,6 +28,10 @@ import torch
 from vicesbook.experiments.provenance import write_stamped_csv
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
+from vicesbook.tasks import make
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_task_loop import time_raw  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -54,8 +62,11 @@ def main() -> None:
                       env.episode_steps)
         setups.append((f"{workers}{'+' if learner_steps else ''}", env, learner))
     rng = np.random.default_rng(0)
+    scene = make(args.task, "panda", args.action_space, seed=0)  # for raw physics
+    scene.reset()
     rows = []
     for i in range(args.iterations):
+        raw = time_raw(scene, 400)
         for name, env, learner in setups:
             steps = learner.rollout_steps
             env.reset(list(range(args.num_envs)))
@@ -67,7 +78,9 @@ def main() -> None:
             learner.iteration()
             training = learner.batch / (time.perf_counter() - t0)
             rows.append({"layout": name, "repeat": i, "env_only_samples_per_s": env_only,
-                         "training_samples_per_s": training, "ratio": training / env_only})
+                         "training_samples_per_s": training, "ratio": training / env_only,
+                         "raw_steps_per_s": raw, "training_over_raw": training / raw,
+                         "env_only_over_raw": env_only / raw})
     for _, env, _ in setups:
         env.close()
     table = pd.DataFrame(rows)
@@ -78,7 +91,9 @@ def main() -> None:
     for name, r in med.iterrows():
         vs = f", {r.training_samples_per_s / base:.2f}x in-process" if base else ""
         print(f"  workers {name:>3}: training {r.training_samples_per_s:.0f} samples/s = "
-              f"{r.ratio:.0%} of env-only {r.env_only_samples_per_s:.0f}{vs}")
+              f"{r.ratio:.0%} of env-only {r.env_only_samples_per_s:.0f}{vs}; "
+              f"{r.training_over_raw:.2f}x raw physics ({r.raw_steps_per_s:.0f} periods/s, "
+              f"one core), env-only {r.env_only_over_raw:.2f}x")
     write_stamped_csv(table, args.out, task=args.task, action_space=args.action_space,
                       num_envs=args.num_envs, batch=setups[0][2].batch)
 
