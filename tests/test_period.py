@@ -191,6 +191,44 @@ def test_a_substep_hook_runs_on_the_reference_loop():
     assert not env.uses_compiled_period
 
 
+def test_an_after_step_hook_that_moves_the_arm_is_observed():
+    """A hook writing the state through physics.bind after the task's after_step: the tool
+    observables see the moved arm (a bound read forwards a dirty physics first), as the
+    reward's bound reads do."""
+    def nudge(physics, random_state):
+        joints = physics.bind(env.task.arm.joints)
+        joints.qpos = joints.qpos + 0.1
+
+    env = make("door", "panda", "vices", seed=0)
+    env.add_extra_hook("after_step", nudge)
+    assert env.uses_compiled_period  # an after_step hook does not act between substeps
+    env.reset()
+    ts = env.step(np.zeros(env.action_spec().shape))
+    site = env.physics.bind(env.task.arm.ee_site)  # reads after a forward of the moved state
+    np.testing.assert_array_equal(ts.observation["ee_pos"], site.xpos - env.task.ee_home)
+
+
+def test_the_step_s_final_forward_reports_a_warning_as_physics_forward_does():
+    """after_step's forward: where MuJoCo flags a warning (a NaN control), the same
+    PhysicsError and the same warning counters as dm_control's physics.forward(), and under
+    suppress_physics_errors no error at all."""
+    from dm_control.rl import control
+
+    outcomes = []
+    for through_task in (False, True):
+        env = make("door", "panda", "vices", seed=0)
+        env.reset()
+        env.physics.data.ctrl[0] = np.nan
+        forward = (lambda: env.task._forward(env.physics)) if through_task else env.physics.forward
+        with pytest.raises(control.PhysicsError) as error:
+            forward()
+        outcomes.append((str(error.value), env.physics.data.warning.number.copy()))
+        with env.physics.suppress_physics_errors():
+            forward()  # logged, not raised
+    assert outcomes[0][0] == outcomes[1][0] and "mjWARN_BADCTRL" in outcomes[0][0]
+    np.testing.assert_array_equal(outcomes[0][1], outcomes[1][1])
+
+
 def test_the_reference_loop_can_be_chosen_per_environment():
     env = make("door", "panda", "ee_medium", seed=0)
     env.uses_compiled_period = False

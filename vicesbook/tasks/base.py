@@ -324,15 +324,29 @@ class ControlledTask(composer.Task):
 
     def _forward(self, physics) -> None:
         """``physics.forward()``, without dm_control's bookkeeping around ``mj_forward`` where
-        MuJoCo flags nothing: a forward that raises a warning counter is undone (the counters)
-        and repeated by ``physics.forward()``, which reports it as it always has (the state is
-        the same, so the repeat computes the same)."""
+        it has nothing to do. A physics marked dirty (state written through ``physics.bind``
+        since the last forward) goes through ``physics.forward()``, which clears the mark. A
+        forward that raises a MuJoCo warning counter is undone (the counters) and repeated by
+        ``physics.forward()``, which reports it as it always has: it raises ``PhysicsError``,
+        or logs inside ``physics.suppress_physics_errors()`` (MuJoCo then prints its warning
+        text a second time). The repeat sees the same state, so MuJoCo 4 flags the same; should
+        a MuJoCo flag nothing the second time, the warning is raised here, not lost."""
+        if physics.is_dirty:
+            physics.forward()
+            return
         model, data, warnings = self._mj
         before = warnings.copy()
         mujoco.mj_forward(model, data)
         if (warnings > before).any():
+            flagged = warnings.copy()
             warnings[:] = before
             physics.forward()
+            if not (warnings > before).any():
+                warnings[:] = flagged
+                names = [name for name, w in mujoco.mjtWarning.__members__.items()
+                         if flagged[int(w)] > before[int(w)]]
+                raise control.PhysicsError(f"MuJoCo flagged {', '.join(names)} in the step's "
+                                           f"final forward, and not when it was repeated")
 
     def after_step(self, physics, random_state) -> None:
         self._forward(physics)  # observations and rewards see the final state of this step
@@ -384,9 +398,13 @@ class ControlledTask(composer.Task):
         # the tool site's pose is read from after_compile's views of the task's physics
 
         def ee_pos(physics):  # task frame: base axes, origin at the tool's home position
+            if physics.is_dirty:  # state written through bind: forward first, as bind's read does
+                physics.forward()
             return self._site_xpos - self.ee_home
 
         def ee_ori(physics):  # R R_home^T, first two columns: identity at home, continuous
+            if physics.is_dirty:
+                physics.forward()
             rel = self._site_xmat.reshape(3, 3) @ self._ee_home_rot.T
             return np.concatenate((rel[:, 0], rel[:, 1]))
 
