@@ -239,7 +239,7 @@ def report_lines(table: pd.DataFrame, judged: pd.DataFrame) -> list[str]:
     """``findings.md``'s re-analysis section: per analysis, the per-space numbers (mean over
     seeds 0-2 as registered and re-analysed, per seed) and what the rules then say."""
     lines = ["", "## Re-analyses of tranche 1 (evaluations only; registered verdicts unchanged)",
-             "", "See `vicesbook/experiments/reanalysis.py` for each analysis. Values: the "
+             "", "See `vicesbook/campaign/reanalysis.py` for each analysis. Values: the "
              "mean over seeds 0-2 as registered -> re-analysed, per seed re-analysed."]
     if table.empty:
         return lines + ["", "None yet."]
