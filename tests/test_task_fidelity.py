@@ -325,6 +325,23 @@ def test_segment_check_sees_a_pass_between_endpoints():
     assert path_following.first_segment_within(poly, center, r) == 1
 
 
+def test_segment_check_s_quick_rejection_never_changes_the_answer():
+    """first_segment_within's bounding-ball test rejects only where the exact test finds no
+    segment: random 26-point paths (one control step's substeps) around via-points placed at,
+    inside and just outside the hit radius of the path's closest approach."""
+    rng = np.random.default_rng(0)
+    r = path_following.HIT_RADIUS
+    rejected = 0
+    for _ in range(3000):
+        path = np.cumsum(rng.normal(0, rng.choice([1e-4, 2e-3, 1e-2]), (26, 3)), axis=0)
+        center = path[rng.integers(26)] + rng.normal(0, 1, 3) * rng.choice([0.5, 1.0, 2.0]) * r
+        exact = path_following._first_segment_within_exact(path, center, r)
+        assert path_following.first_segment_within(path, center, r) == exact
+        spread = np.linalg.norm(path - path[-1], axis=1).max()
+        rejected += np.linalg.norm(center - path[-1]) > r + spread + 1e-9
+    assert rejected > 500  # the quick test is taken, not only the exact one
+
+
 def test_via_point_passed_within_a_step_is_counted():
     """Endpoints of a step outside the sphere, the swept path through it: the hit counts."""
     def run(via=None, steps=4):

@@ -44,6 +44,8 @@ Start state (each episode): the home pose plus ``N(0, start_noise^2)`` noise on 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from dm_control.composer.observation import observable
 
@@ -72,6 +74,19 @@ PHASE2_ENERGY_PENALTY = 0.075
 def first_segment_within(points: np.ndarray, center: np.ndarray, radius: float) -> int | None:
     """Index of the first segment of the polyline ``points`` (m, (n, 3)) that passes within
     ``radius`` of ``center`` (closest point of each segment), or None."""
+    # every segment lies in the ball around the last point that holds all the points: a ball
+    # farther than radius from center (by more than any rounding) has no segment within it,
+    # which is the answer of the exact test below, at a tenth of its cost (the usual step)
+    spread = points - points[-1]
+    reach = math.sqrt(float((spread * spread).sum(axis=1).max()))
+    gap = center - points[-1]
+    if math.sqrt(float(gap @ gap)) > radius + reach + 1e-9:
+        return None
+    return _first_segment_within_exact(points, center, radius)
+
+
+def _first_segment_within_exact(points: np.ndarray, center: np.ndarray,
+                                radius: float) -> int | None:
     a, ab = points[:-1], np.diff(points, axis=0)
     length2 = np.einsum("ij,ij->i", ab, ab)
     t = np.einsum("ij,ij->i", center - a, ab) / np.maximum(length2, 1e-18)
