@@ -44,7 +44,7 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 
 from vicesbook.control import joint, kernels, operational
-from vicesbook.control.fields import Field
+from vicesbook.control.fields import Field, FieldLayout
 from vicesbook.control.interpolation import linear_schedule, rotate_quat, slerp_schedule
 from vicesbook.control.profile import (LINEAGE_JOINT_VELOCITY_KV, ControllerProfile,
                                        lineage_per_joint, resolve_profile)
@@ -103,8 +103,9 @@ class KernelArguments(NamedTuple):
     form_code: int
 
 
-class ActionSpace:
-    """Base class. Subclasses define ``name``, ``fields`` and the plan / torque methods.
+class ActionSpace(FieldLayout):
+    """Base class. Subclasses define ``name``, ``fields`` and the plan / torque methods (the
+    action vector's layout, checks and decoding: :class:`~vicesbook.control.fields.FieldLayout`).
 
     Life cycle: ``reset(state)`` at the start of an episode; then per policy step
     ``plan(action, state)`` once (substep 0), and ``torque(k, state)`` at every substep
@@ -133,86 +134,6 @@ class ActionSpace:
         if self.interpolate:
             return linear_schedule(start, end, self.n_substeps)
         return np.tile(np.asarray(end, dtype=float), (self.n_substeps,) + (1,) * np.ndim(end))
-
-    # --- layout -------------------------------------------------------------------------------
-    def _field_layout(self) -> tuple[int, dict[str, slice], tuple[slice, ...]]:
-        """``(dim, layout, slices)`` of ``self.fields``, computed once per fields tuple (the
-        action path reads them at every control step)."""
-        return self._layout()[:3]
-
-    def _layout(self) -> tuple:
-        """``(dim, layout, slices, base, span, linear)``: :meth:`_field_layout`, plus the linear
-        fields' ``low`` and ``high - low`` laid out as the action (log fields: 0, 0) and which
-        fields are linear, for :meth:`decode`."""
-        cached = self.__dict__.get("_layout_cache")
-        if cached is None or cached[0] is not self.fields:
-            out, start = {}, 0
-            for f in self.fields:
-                out[f.name] = slice(start, start + f.size)
-                start += f.size
-            linear = tuple(f.scale == "linear" for f in self.fields)
-            base, span = np.zeros(start), np.zeros(start)
-            for f, sl, lin in zip(self.fields, out.values(), linear):
-                if lin:
-                    base[sl], span[sl] = f.low, f.high - f.low
-            cached = (self.fields, start, out, tuple(out.values()), base, span, linear)
-            self._layout_cache = cached
-        return cached[1:]
-
-    @property
-    def dim(self) -> int:
-        return self._field_layout()[0]
-
-    @property
-    def layout(self) -> dict[str, slice]:
-        """Field name -> slice of the action vector."""
-        return dict(self._field_layout()[1])
-
-    def field(self, name: str) -> Field:
-        for f in self.fields:
-            if f.name == name:
-                return f
-        raise KeyError(f"action space {self.name!r} has no field {name!r}; "
-                       f"its fields: {', '.join(f.name for f in self.fields)}")
-
-    def validate(self, action) -> np.ndarray:
-        """Check shape and finiteness; clip to [-1, 1] (documented behaviour)."""
-        a = np.asarray(action, dtype=float)
-        dim, _, slices = self._field_layout()
-        if a.shape != (dim,):
-            raise ValueError(f"action space {self.name!r} expects an action of shape "
-                             f"({dim},) = {self.describe_layout()}; got shape {a.shape}")
-        out = np.empty(dim)
-        if not kernels.clip_unit(a, out):  # np.clip(a, -1, 1), compiled, and a finiteness check
-            bad = [f.name for f, s in zip(self.fields, slices) if not np.isfinite(a[s]).all()]
-            raise ValueError(f"action for {self.name!r} contains NaN or inf in field(s) "
-                             f"{', '.join(bad)}")
-        return out
-
-    def describe_layout(self) -> str:
-        return " + ".join(f"{f.name}[{f.size}]" for f in self.fields)
-
-    def decode(self, action) -> dict[str, np.ndarray]:
-        """Validated action -> {field name: physical value}."""
-        a = self.validate(action)
-        _, _, slices, base, span, linear = self._layout()
-        # the linear fields' Field.to_physical at once, element by element the same arithmetic
-        physical = base + (0.5 * (a + 1.0)) * span
-        return {f.name: physical[s] if lin else f.to_physical(a[s])
-                for f, s, lin in zip(self.fields, slices, linear)}
-
-    def encode(self, **values) -> np.ndarray:
-        """Physical values per field -> normalised action (omitted fields: their zero action)."""
-        unknown = set(values) - {f.name for f in self.fields}
-        if unknown:
-            raise ValueError(f"unknown field(s) {', '.join(sorted(unknown))} for {self.name!r}; "
-                             f"its fields: {', '.join(f.name for f in self.fields)}")
-        parts = [f.to_action(values[f.name]) if f.name in values else np.zeros(f.size)
-                 for f in self.fields]
-        return np.concatenate(parts)
-
-    def zero_action(self) -> np.ndarray:
-        return np.zeros(self.dim)
 
     # --- control ------------------------------------------------------------------------------
     def reset(self, state: RobotState) -> None:

@@ -1,10 +1,13 @@
-"""A named slice of an action vector and its physical meaning (range, unit, linear or log scale)."""
+"""A named slice of an action vector and its physical meaning (range, unit, linear or log scale),
+and an action vector laid out as fields (:class:`FieldLayout`, the base of every action space)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from vicesbook.control import kernels
 
 
 @dataclass(frozen=True)
@@ -57,3 +60,91 @@ class Field:
         else:
             u = (value - self.low) / (self.high - self.low)
         return 2.0 * u - 1.0
+
+
+class FieldLayout:
+    """An action vector laid out as ``fields`` (a tuple of :class:`Field`, set by the subclass):
+    its size, the slice of each field, the check of an action, and the map between normalised
+    actions and physical values."""
+
+    fields: tuple[Field, ...]
+    name: str
+
+    def _field_layout(self) -> tuple[int, dict[str, slice], tuple[slice, ...]]:
+        """``(dim, layout, slices)`` of ``self.fields``, computed once per fields tuple (the
+        action path reads them at every control step)."""
+        return self._layout()[:3]
+
+    def _layout(self) -> tuple:
+        """``(dim, layout, slices, base, span, linear)``: :meth:`_field_layout`, plus the linear
+        fields' ``low`` and ``high - low`` laid out as the action (log fields: 0, 0) and which
+        fields are linear, for :meth:`decode`."""
+        cached = self.__dict__.get("_layout_cache")
+        if cached is None or cached[0] is not self.fields:
+            out, start = {}, 0
+            for f in self.fields:
+                out[f.name] = slice(start, start + f.size)
+                start += f.size
+            linear = tuple(f.scale == "linear" for f in self.fields)
+            base, span = np.zeros(start), np.zeros(start)
+            for f, sl, lin in zip(self.fields, out.values(), linear):
+                if lin:
+                    base[sl], span[sl] = f.low, f.high - f.low
+            cached = (self.fields, start, out, tuple(out.values()), base, span, linear)
+            self._layout_cache = cached
+        return cached[1:]
+
+    @property
+    def dim(self) -> int:
+        return self._field_layout()[0]
+
+    @property
+    def layout(self) -> dict[str, slice]:
+        """Field name -> slice of the action vector."""
+        return dict(self._field_layout()[1])
+
+    def field(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"action space {self.name!r} has no field {name!r}; "
+                       f"its fields: {', '.join(f.name for f in self.fields)}")
+
+    def validate(self, action) -> np.ndarray:
+        """Check shape and finiteness; clip to [-1, 1] (documented behaviour)."""
+        a = np.asarray(action, dtype=float)
+        dim, _, slices = self._field_layout()
+        if a.shape != (dim,):
+            raise ValueError(f"action space {self.name!r} expects an action of shape "
+                             f"({dim},) = {self.describe_layout()}; got shape {a.shape}")
+        out = np.empty(dim)
+        if not kernels.clip_unit(a, out):  # np.clip(a, -1, 1), compiled, and a finiteness check
+            bad = [f.name for f, s in zip(self.fields, slices) if not np.isfinite(a[s]).all()]
+            raise ValueError(f"action for {self.name!r} contains NaN or inf in field(s) "
+                             f"{', '.join(bad)}")
+        return out
+
+    def describe_layout(self) -> str:
+        return " + ".join(f"{f.name}[{f.size}]" for f in self.fields)
+
+    def decode(self, action) -> dict[str, np.ndarray]:
+        """Validated action -> {field name: physical value}."""
+        a = self.validate(action)
+        _, _, slices, base, span, linear = self._layout()
+        # the linear fields' Field.to_physical at once, element by element the same arithmetic
+        physical = base + (0.5 * (a + 1.0)) * span
+        return {f.name: physical[s] if lin else f.to_physical(a[s])
+                for f, s, lin in zip(self.fields, slices, linear)}
+
+    def encode(self, **values) -> np.ndarray:
+        """Physical values per field -> normalised action (omitted fields: their zero action)."""
+        unknown = set(values) - {f.name for f in self.fields}
+        if unknown:
+            raise ValueError(f"unknown field(s) {', '.join(sorted(unknown))} for {self.name!r}; "
+                             f"its fields: {', '.join(f.name for f in self.fields)}")
+        parts = [f.to_action(values[f.name]) if f.name in values else np.zeros(f.size)
+                 for f in self.fields]
+        return np.concatenate(parts)
+
+    def zero_action(self) -> np.ndarray:
+        return np.zeros(self.dim)
