@@ -70,15 +70,11 @@ class FieldLayout:
     fields: tuple[Field, ...]
     name: str
 
-    def _field_layout(self) -> tuple[int, dict[str, slice], tuple[slice, ...]]:
-        """``(dim, layout, slices)`` of ``self.fields``, computed once per fields tuple (the
-        action path reads them at every control step)."""
-        return self._layout()[:3]
-
     def _layout(self) -> tuple:
-        """``(dim, layout, slices, base, span, linear)``: :meth:`_field_layout`, plus the linear
-        fields' ``low`` and ``high - low`` laid out as the action (log fields: 0, 0) and which
-        fields are linear, for :meth:`decode`."""
+        """``(dim, layout, slices, base, span, linear)`` of ``self.fields``, computed once per
+        fields tuple (the action path reads them at every control step): the size, each
+        field's slice, the linear fields' ``Field`` constants laid out as the action (log
+        fields: 0, 0) and which fields are linear, for :meth:`decode`."""
         cached = self.__dict__.get("_layout_cache")
         if cached is None or cached[0] is not self.fields:
             out, start = {}, 0
@@ -89,19 +85,19 @@ class FieldLayout:
             base, span = np.zeros(start), np.zeros(start)
             for f, sl, lin in zip(self.fields, out.values(), linear):
                 if lin:
-                    base[sl], span[sl] = f.low, f.high - f.low
+                    base[sl], span[sl] = f._base, f._span
             cached = (self.fields, start, out, tuple(out.values()), base, span, linear)
             self._layout_cache = cached
         return cached[1:]
 
     @property
     def dim(self) -> int:
-        return self._field_layout()[0]
+        return self._layout()[0]
 
     @property
     def layout(self) -> dict[str, slice]:
         """Field name -> slice of the action vector."""
-        return dict(self._field_layout()[1])
+        return dict(self._layout()[1])
 
     def field(self, name: str) -> Field:
         for f in self.fields:
@@ -113,7 +109,7 @@ class FieldLayout:
     def validate(self, action) -> np.ndarray:
         """Check shape and finiteness; clip to [-1, 1] (documented behaviour)."""
         a = np.asarray(action, dtype=float)
-        dim, _, slices = self._field_layout()
+        dim, _, slices, *_ = self._layout()
         if a.shape != (dim,):
             raise ValueError(f"action space {self.name!r} expects an action of shape "
                              f"({dim},) = {self.describe_layout()}; got shape {a.shape}")
