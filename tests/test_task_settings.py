@@ -46,6 +46,46 @@ def test_presets_resolve_and_bad_settings_name_the_choices():
         make("wiping", observation="lowdim", settings="lineage", force_weight=0.004)
 
 
+def test_mixed_settings_take_named_fields_from_the_other_preset():
+    mix = resolve_settings("path_following", {"base": "paper_text", "take": "lineage",
+                                              "fields": ["horizon_steps", "hit_check"]})
+    assert mix.name == "paper_text+lineage:horizon_steps,hit_check"
+    assert (mix.horizon_steps, mix.hit_check, mix.dense) == (1024, "step_end", "inverse")
+    # a run's config stores the fields in full: they read back as the same settings
+    assert resolve_settings("path_following", mix.to_dict()) == mix
+    with pytest.raises(ValueError, match="unknown take preset 'authors'; choose one of "
+                                         "paper_text, lineage"):
+        resolve_settings("door", {"base": "paper_text", "take": "authors", "fields": ["start"]})
+    with pytest.raises(ValueError, match="unknown field.s. horizon; DoorSettings fields: "
+                                         "unsafe_success, joint_limit_margin, start"):
+        resolve_settings("door", {"base": "paper_text", "take": "lineage", "fields": ["horizon"]})
+    with pytest.raises(ValueError, match="no fields given"):
+        resolve_settings("door", {"base": "paper_text", "take": "lineage", "fields": []})
+    with pytest.raises(ValueError, match="take the keys base, take, fields; got base, field"):
+        resolve_settings("door", {"base": "paper_text", "field": ["start"]})
+
+
+def test_path_following_ignores_the_joint_limit_fields_but_in_the_limit_meter():
+    """plan.toml's arm C registers joint_limit_margin and unsafe_success as having no effect on
+    path following: the same actions give the same states, rewards and success, and only the
+    joint_limit_hits meter (0.1 rad from a limit instead of 0.01) counts more."""
+    from vicesbook.campaign.plan import load_plan, plan_path
+    spec = load_plan(plan_path()).data["tranche2"]["sensitivity"]
+    fields = next(g["fields"] for g in spec["no_effect"] if g["task"] == "path_following")
+    runs = []
+    for settings in ("paper_text", {"base": "paper_text", "take": "lineage", "fields": fields}):
+        env = make("path_following", "panda", "joint_velocity", seed=3, settings=settings)
+        action = np.ones(env.action_spec().shape)  # every joint at full speed into its limit
+        ts, steps, rewards, _ = _run(env, lambda e: action)
+        runs.append((steps, rewards, ts.observation, env.task.meters.success,
+                     env.task.meters.joint_limit_hits))
+        env.close()
+    (s0, r0, o0, ok0, hits0), (s1, r1, o1, ok1, hits1) = runs
+    assert s0 == s1 == 200 and r0 == r1 and ok0 == ok1
+    assert all(np.array_equal(o0[k], o1[k]) for k in o0)
+    assert hits1 > hits0 > 0
+
+
 @pytest.mark.parametrize("task", ["path_following", "door", "wiping"])
 def test_lineage_builds_on_every_arm_with_the_same_interfaces(task):
     opts = {"observation": "lowdim"} if task == "wiping" else {}

@@ -14,8 +14,9 @@ evaluated under either (``evaluate(..., task_options={"settings": "lineage"})``)
 
 Build: ``make(task, ..., settings="lineage")``, ``settings=DoorSettings(...)``, or a dict of
 fields (a run's config stores ``to_dict()``); ``resolve_settings(task, "lineage").replace(
-unsafe_success="keep")`` changes one field (named ``custom``), which is how a sensitivity run
-isolates one field.
+unsafe_success="keep")`` changes one field (named ``custom``); ``{"base": "paper_text", "take":
+"lineage", "fields": ["start"]}`` (:func:`mixed_settings`) takes named fields from the other
+preset, which is how the campaign's sensitivity runs isolate one field group.
 
 Fields shared by every task:
 
@@ -257,6 +258,8 @@ def resolve_settings(task: str, settings=None) -> _Settings:
         except KeyError:
             raise ValueError(f"unknown task settings {settings!r}; choose one of "
                              f"{', '.join(PRESETS[task])} or pass a {cls.__name__}") from None
+    if isinstance(settings, dict) and "base" in settings:
+        return mixed_settings(task, settings)
     if isinstance(settings, dict):
         values = dict(settings)
         name = values.get("name")
@@ -271,5 +274,35 @@ def resolve_settings(task: str, settings=None) -> _Settings:
                      f"{cls.__name__} or a dict; got {type(settings).__name__}")
 
 
+MIX_KEYS = ("base", "take", "fields")
+
+
+def mixed_settings(task: str, spec: dict) -> _Settings:
+    """One preset with some fields taken from another: ``{"base": "paper_text", "take":
+    "lineage", "fields": ["start"]}`` is the paper_text door with the lineage start, named
+    ``paper_text+lineage:start``. This is how the campaign's sensitivity runs (arm C, plan.toml)
+    change one field group at a time; their configs store the resolved fields in full."""
+    unknown = set(spec) - set(MIX_KEYS)
+    missing = [k for k in MIX_KEYS if k not in spec]
+    if unknown or missing:
+        raise ValueError(f"mixed task settings take the keys {', '.join(MIX_KEYS)}; got "
+                         f"{', '.join(sorted(spec))}")
+    for key in ("base", "take"):
+        if spec[key] not in PRESETS[task]:
+            raise ValueError(f"mixed task settings: unknown {key} preset {spec[key]!r}; choose "
+                             f"one of {', '.join(PRESETS[task])}")
+    names = list(spec["fields"])
+    cls = SETTINGS_CLASSES[task]
+    valid = [f.name for f in fields(cls) if f.name != "name"]
+    bad = [n for n in names if n not in valid]
+    if not names or bad:
+        what = "no fields given" if not names else "unknown field(s) " + ", ".join(bad)
+        raise ValueError(f"mixed task settings: {what}; {cls.__name__} fields: "
+                         f"{', '.join(valid)}")
+    base, take = PRESETS[task][spec["base"]], PRESETS[task][spec["take"]]
+    changes = {n: getattr(take, n) for n in names}
+    return base.replace(name=f"{spec['base']}+{spec['take']}:{','.join(names)}", **changes)
+
+
 __all__ = ["DoorSettings", "PathSettings", "WipingSettings", "PRESETS", "resolve_settings",
-           "SETTINGS_CLASSES", "DEFAULT_SETTINGS"]
+           "SETTINGS_CLASSES", "DEFAULT_SETTINGS", "mixed_settings"]
