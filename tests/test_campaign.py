@@ -55,7 +55,7 @@ def test_round_robin_order_seed_by_seed_with_evaluations_after_each_run():
     items = work_items(plan)
     every = [it for it in items if it.kind != "eval"]
     trains = [it for it in every if it.seed in plan.seeds  # tranche 1: seeds 0-2
-              and not it.phase.startswith("lineage")]
+              and not it.phase.startswith(("lineage", "sens_"))]
     assert every[:len(trains)] == trains  # tranche 1 first, as it ran
     assert len([t for t in trains if t.phase == "phase1"]) == 72
     assert len([t for t in trains if t.phase == "ablation"]) == 6
@@ -124,7 +124,17 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
                                    ("lineage_phase1", "path_following"),
                                    ("lineage_phase1", "door"),
                                    ("lineage_phase2", "path_following"),
+                                   *[(f"sens_door_{g}", "door") for g in (
+                                       "start", "reward", "force", "arm_contact",
+                                       "limit_margin")],
+                                   *[(f"sens_path_{g}", "path_following") for g in (
+                                       "reward", "horizon", "hit_check")],
                                    ("lineage_phase1", "wiping")]
+    # arm C waits for the two presets' verdicts
+    sens = status[status["phase"].str.startswith("sens_") & (status["kind"] == "train")]
+    assert set(sens["state"]) == {"blocked"} and len(sens) == 8 * 8 * 3
+    assert sens["note"].str.contains("waits until 'paper_text, all seeds 0-4' and 'lineage, "
+                                     "seeds 0-4' are settled").all()
     # door: tranche 1's 3 seeds and tranche 2's seeds 3-4 (paper_text)
     assert summary.loc[("phase1", "door")].to_dict() == {
         "runs": "0/40", "evaluations": "0/260", "skipped_runs": 0, "skipped_evaluations": 20,

@@ -55,6 +55,7 @@ The modules, each on the ones above it:
 * :mod:`~vicesbook.campaign.findings`: run values, tranche 1's verdicts (:func:`findings`), the
   :func:`ablation`; :mod:`~vicesbook.campaign.revised`: tranche 2's revised rules;
   :mod:`~vicesbook.campaign.reanalysis`: the evaluation-only re-analyses of tranche 1;
+  :mod:`~vicesbook.campaign.sensitivity`: arm C, which task setting turns a verdict;
 * :mod:`~vicesbook.campaign.report`: ``findings.md`` (:func:`findings_report`);
 * :mod:`~vicesbook.campaign.regenerate`: :func:`regenerate_tables` (``campaign tables``);
 * :mod:`~vicesbook.campaign.cli`: ``python -m vicesbook campaign ...``;
@@ -64,4 +65,10 @@ The modules, each on the ones above it:
   (``bootstrap_ci``, ``bootstrap_diff_ci``) are in :mod:`vicesbook.experiments.stats`.
 
 Nothing in :mod:`vicesbook.experiments` imports this package: it sits above it.
+
+Arm C's gate (``turns``: an item's state depends on two columns' verdicts) is judged by
+:mod:`~vicesbook.campaign.sensitivity`, above the findings, and registered with
+:mod:`~vicesbook.campaign.rules` when this package is imported.
 """
+
+from vicesbook.campaign import sensitivity  # noqa: F401  (registers the "turns" gate kind)

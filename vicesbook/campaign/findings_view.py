@@ -19,7 +19,8 @@ import pandas as pd
 from vicesbook.campaign.plan import load_plan
 from vicesbook.paths import campaign_dir
 
-LATER_TABLES = ("tranche2_findings", "tranche2_values", "reanalysis", "reanalysis_verdicts")
+LATER_TABLES = ("tranche2_findings", "tranche2_values", "reanalysis", "reanalysis_verdicts",
+                "sensitivity")
 SPACE_LABELS = {"joint_torque": "joint torque", "joint_velocity": "joint velocity",
                 "joint_position": "joint position", "joint_impedance": "joint impedance",
                 "ee_low": "ee low", "ee_medium": "ee medium", "ee_high": "ee high",
@@ -42,6 +43,7 @@ class Findings:
     revised_values: pd.DataFrame     # tranche2_values.csv
     reanalysis: pd.DataFrame
     reanalysis_verdicts: pd.DataFrame
+    sensitivity: pd.DataFrame | None = None  # sensitivity.csv (arm C)
 
 
 def load_findings(root: str | Path | None = None) -> Findings:
@@ -54,7 +56,9 @@ def load_findings(root: str | Path | None = None) -> Findings:
     for name in ("findings", "findings_values", *LATER_TABLES):
         path = root / f"{name}.csv"
         read[name] = pd.read_csv(path) if path.exists() and path.stat().st_size else None
-    if any(v is None for v in read.values()):
+    # sensitivity.csv is written only by plans with an arm C; the others read without it
+    optional = {"sensitivity"} if not plan.data.get("tranche2", {}).get("sensitivity") else set()
+    if any(v is None for k, v in read.items() if k not in optional):
         from vicesbook.campaign.findings import _Data, findings
         from vicesbook.campaign.report import later_sections
         data = _Data(plan)
@@ -62,7 +66,8 @@ def load_findings(root: str | Path | None = None) -> Findings:
         _, later = later_sections(plan, data, claims)
         read = {"findings": claims, "findings_values": values, **later}
     return Findings(plan, read["findings"], read["findings_values"], read["tranche2_findings"],
-                    read["tranche2_values"], read["reanalysis"], read["reanalysis_verdicts"])
+                    read["tranche2_values"], read["reanalysis"], read["reanalysis_verdicts"],
+                    read.get("sensitivity"))
 
 
 def columns(f: Findings) -> list[str]:
@@ -169,10 +174,13 @@ def takeaway(f: Findings) -> pd.DataFrame:
     readings = []
     for cid, row in table.iterrows():
         p, lin = row.get(paper_col, "-"), row.get(lineage_col, "-")
+        turned = turned_by(f, cid)
         if p == "reproduced" and lin == "reproduced":
             reading = "reproduced under both presets"
         elif lin == "reproduced" and p == "not reproduced":
-            reading = "reproduced only under the authors' settings (sensitivity runs to name the field)"
+            reading = ("reproduced only under the authors' settings: " + (
+                f"the field group that turns it is {turned}" if turned != "-" else
+                "arm C's add-one runs name the field group"))
         elif p == "not reproduced" and lin == "not reproduced":
             reading = "not reproduced under either preset"
         elif p == "reproduced" and lin == "not reproduced":
@@ -180,8 +188,21 @@ def takeaway(f: Findings) -> pd.DataFrame:
         else:
             reading = f"open: paper_text {p}, lineage {lin}"
         readings.append({"claim": cid, "tranche 1 (registered)": row["tranche 1 (registered)"],
-                         "reading": reading})
+                         "reading": reading, "turned by (arm C)": turned})
     return pd.DataFrame(readings).set_index("claim")
 
 
-__all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "Findings"]
+def turned_by(f: Findings, claim: int) -> str:
+    """Arm C's answer for a claim: the add-one groups that give the lineage outcome ("none"
+    when it was examined and no single group does; "-" while it is not examined)."""
+    t = f.sensitivity
+    if t is None or t.empty or claim not in set(t["claim"]):
+        return "-"
+    rows = t[t["claim"] == claim]
+    if not rows["examined"].astype(bool).any():
+        return "-"
+    named = list(rows.loc[rows["turns"].astype(bool), "group"])
+    return ", ".join(named) if named else "none"
+
+
+__all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "turned_by", "Findings"]

@@ -8,7 +8,7 @@ import math
 
 import pandas as pd
 
-from vicesbook.campaign import reanalysis, revised
+from vicesbook.campaign import reanalysis, revised, sensitivity
 from vicesbook.campaign.findings import _Data, _skipped_note
 from vicesbook.campaign.plan import Plan
 from vicesbook.campaign.tables import _provenance
@@ -164,14 +164,17 @@ def _per_seed_note(row, steps: bool = False) -> str:
 
 
 def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[list[str], dict]:
-    """Tranche 2's revised findings and the re-analyses of tranche 1, as report lines and
-    their tables (``tranche2_findings``, ``tranche2_values``, ``reanalysis``,
-    ``reanalysis_verdicts``)."""
+    """Tranche 2's revised findings, arm C's sensitivity table and the re-analyses of tranche
+    1, as report lines and their tables (``tranche2_findings``, ``tranche2_values``,
+    ``sensitivity``, ``reanalysis``, ``reanalysis_verdicts``)."""
     tables, lines = {}, []
     if "tranche2" in plan.data:
         claims2, values2 = revised.revised_findings(plan, data)
         tables["tranche2_findings"], tables["tranche2_values"] = claims2, values2
         lines += revised.report_lines(plan, claims2, values2, registered)
+        if sensitivity.sensitivity_arms(plan):  # arm C: which task setting turns a verdict
+            tables["sensitivity"] = sensitivity.sensitivity_findings(plan, data)
+            lines += sensitivity.report_lines(plan, tables["sensitivity"])
     if plan.data.get("claims") and "tranche2" in plan.data:
         table = reanalysis.reanalysis_table(plan)
         judged = reanalysis.verdicts(plan, table, data) if not table.empty else pd.DataFrame()

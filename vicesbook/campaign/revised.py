@@ -212,52 +212,60 @@ def revised_findings(plan=None, data=None) -> tuple[pd.DataFrame, pd.DataFrame]:
     reasons, and the per-space values (mean, t-interval, n, per-seed) behind it."""
     plan = plan or load_plan()
     data = data or _Data(plan)
-    confidence, min_seeds = _stats_settings(plan)
     claim_rows, value_rows = [], []
     for column in columns(plan):
         for claim in plan.data.get("tranche2", {}).get("claims", []):
-            outcomes, reasons = [], []
-            for cond in claim["conditions"]:
-                subs = cond.get("of")
-                spaces = cond.get("spaces") or [cond["space"], *cond.get("among", [])]
-                spaces = list(dict.fromkeys(spaces))
-                if subs:  # any: per space, one sub-condition holding is enough
-                    per_space = []
-                    for sp in spaces:
-                        results = []
-                        for sub in subs:
-                            full = {"if_skipped": cond.get("if_skipped", "fails"), **sub,
-                                    "spaces": [sp]}
-                            sides, skipped = _sides(data, column, claim, full, [sp],
-                                                    confidence, value_rows)
-                            results.append(judge(full, sides, skipped, min_seeds, confidence))
-                        kinds = [o for o, _ in results]
-                        o = ("holds" if "holds" in kinds else
-                             "insufficient" if "insufficient" in kinds else
-                             "unresolved" if "unresolved" in kinds else "fails")
-                        per_space.append(o)
-                        if o != "holds":
-                            reasons.append(" and ".join(r for _, r in results if r))
-                    outcomes.append(_combine(per_space))
-                else:
-                    sides, skipped = _sides(data, column, claim, cond, spaces, confidence,
-                                            value_rows)
-                    o, why = judge(cond, sides, skipped, min_seeds, confidence)
-                    outcomes.append(o)
-                    if why:
-                        reasons.append(why)
-            claim_rows.append({"claim": claim["id"], "task": claim["task"],
-                               "column": column["name"],
-                               "seeds": " ".join(map(str, column["seeds"])),
-                               "unseen": bool(column.get("unseen", False)),
-                               "verdict": VERDICTS[_combine(outcomes)],
-                               "conditions": " ".join(outcomes), "rule": claim["rule"],
-                               "reasons": " | ".join(r for r in reasons if r)})
+            claim_rows.append(judge_claim(data, column, claim, value_rows))
     values = pd.DataFrame(value_rows)
     if not values.empty:
         values = values.drop_duplicates(subset=["column", "claim", "statistic", "phase",
                                                 "robot", "action_space"])
     return pd.DataFrame(claim_rows), values
+
+
+def condition_spaces(cond: dict) -> list[str]:
+    """The action spaces one condition reads, in its order."""
+    return list(dict.fromkeys(cond.get("spaces") or [cond["space"], *cond.get("among", [])]))
+
+
+def judge_claim(data, column: dict, claim: dict, value_rows: list | None = None) -> dict:
+    """One claim's revised verdict on one column (a seed set and its phase map): a row of
+    :func:`revised_findings`' claims table; the values behind it are appended to
+    ``value_rows``."""
+    confidence, min_seeds = _stats_settings(data.plan)
+    value_rows = [] if value_rows is None else value_rows
+    outcomes, reasons = [], []
+    for cond in claim["conditions"]:
+        subs = cond.get("of")
+        spaces = condition_spaces(cond)
+        if subs:  # any: per space, one sub-condition holding is enough
+            per_space = []
+            for sp in spaces:
+                results = []
+                for sub in subs:
+                    full = {"if_skipped": cond.get("if_skipped", "fails"), **sub, "spaces": [sp]}
+                    sides, skipped = _sides(data, column, claim, full, [sp], confidence,
+                                            value_rows)
+                    results.append(judge(full, sides, skipped, min_seeds, confidence))
+                kinds = [o for o, _ in results]
+                o = ("holds" if "holds" in kinds else
+                     "insufficient" if "insufficient" in kinds else
+                     "unresolved" if "unresolved" in kinds else "fails")
+                per_space.append(o)
+                if o != "holds":
+                    reasons.append(" and ".join(r for _, r in results if r))
+            outcomes.append(_combine(per_space))
+        else:
+            sides, skipped = _sides(data, column, claim, cond, spaces, confidence, value_rows)
+            o, why = judge(cond, sides, skipped, min_seeds, confidence)
+            outcomes.append(o)
+            if why:
+                reasons.append(why)
+    return {"claim": claim["id"], "task": claim["task"], "column": column["name"],
+            "seeds": " ".join(map(str, column["seeds"])),
+            "unseen": bool(column.get("unseen", False)),
+            "verdict": VERDICTS[_combine(outcomes)], "conditions": " ".join(outcomes),
+            "rule": claim["rule"], "reasons": " | ".join(r for r in reasons if r)}
 
 
 def _sides(data, column, claim, cond, spaces, confidence, value_rows):

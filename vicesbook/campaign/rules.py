@@ -41,6 +41,26 @@ def gate_conditions(spec: dict) -> list[tuple[str, str, float, str]]:
     return out
 
 
+# Gate kinds judged by a module above this one, registered by it: ``{kind: state(plan, item,
+# spec[kind]) -> (state, why)}`` with state pending, blocked or skipped. Arm C's ``turns``
+# (the verdicts of two columns) is registered by vicesbook.campaign.sensitivity, which the
+# package imports, so that an item's state never imports the findings it may depend on.
+GATE_KINDS: dict = {}
+
+
+def register_gate(kind: str, state) -> None:
+    GATE_KINDS[kind] = state
+
+
+def registered_gate(spec: dict | None) -> str:
+    """The registered kind a gate spec names ("" for tranche 1's proof-run gates)."""
+    kinds = [k for k in (spec or {}) if k in GATE_KINDS]
+    if not kinds and spec and "run" not in spec:
+        raise ValueError(f"plan gate {spec!r} names no proof run and no gate kind; kinds: "
+                         f"run, {', '.join(GATE_KINDS) or '(none registered)'}")
+    return kinds[0] if kinds else ""
+
+
 def item_arm(plan: Plan, item: Item) -> dict | None:
     """The first ``[[tranche2.arms]]`` entry whose phases, tasks, seeds (and action spaces, if
     it names them) hold ``item``'s run; None for tranche 1's runs."""
@@ -54,7 +74,8 @@ def item_arm(plan: Plan, item: Item) -> dict | None:
 
 def gate_spec(plan: Plan, item: Item) -> dict | None:
     """The gate that holds ``item``'s run: its arm's own ``gate`` if it has one, else
-    ``order.gates.<task>`` (tranche 1's)."""
+    ``order.gates.<task>`` (tranche 1's). An arm-C gate is ``{turns = [claims]}``: see
+    :mod:`vicesbook.campaign.sensitivity`."""
     arm = item_arm(plan, item)
     if arm is not None and "gate" in arm:
         return arm["gate"]
@@ -68,6 +89,12 @@ def gate(plan: Plan, item: Item) -> tuple[bool, str]:
     wiped fraction at least 0.7) or on its deterministic Panda evaluation (the episodes' mean,
     e.g. contact force below 40 N); see :func:`gate_conditions`."""
     spec = gate_spec(plan, item)
+    kind = registered_gate(spec)
+    if kind:  # a registered kind (arm C's turns: vicesbook.campaign.sensitivity)
+        if item.kind == "eval":
+            return True, ""
+        state, why = GATE_KINDS[kind](plan, item, spec[kind])
+        return state == "pending", why
     if not spec or item.kind == "eval" or item.run_id == spec["run"]:
         return True, ""
     proof = next((x for x in training_items(plan) if x.id == spec["run"]), None)
@@ -158,7 +185,7 @@ def _prerequisite(plan: Plan, item: Item) -> str:
     if item.kind == "continue":
         return f"eval:{_source_item(plan, item).id}:panda"
     spec = gate_spec(plan, item)
-    if spec and item.run_id != spec["run"]:
+    if spec and "run" in spec and item.run_id != spec["run"]:
         evaluation = any(source == "evaluation" for *_, source in gate_conditions(spec))
         return f"eval:{spec['run']}:panda" if evaluation else spec["run"]
     return ""

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pandas as pd
 
 from vicesbook.campaign.plan import Item, Plan, _eval_path, _run_item, _source_item
-from vicesbook.campaign.rules import eligibility, gate, transfer_not_applicable
+from vicesbook.campaign.rules import (GATE_KINDS, eligibility, gate, gate_spec, registered_gate,
+                                      transfer_not_applicable)
 from vicesbook.experiments.rundir import read_json, run_is_locked
 
 
@@ -13,7 +14,8 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
     """``(state, note)`` of an item, read from its run directory: done, running (another
     process trains it now), partial (a checkpoint, not finished), pending, blocked (waits for
     another item), skipped (phase 2: never learned; an evaluation that is not applicable, see
-    :func:`transfer_not_applicable`) or failed."""
+    :func:`transfer_not_applicable`; an arm-C run whose claims do not turn, see
+    :func:`vicesbook.campaign.sensitivity.turn_state`) or failed."""
     run_dir = item.run_dir(plan)
     if item.kind == "eval":
         if _eval_path(plan, item).exists():
@@ -48,6 +50,10 @@ def item_state(plan: Plan, item: Item) -> tuple[str, str]:
             return "blocked", why
         if ok is False:
             return "skipped", why
+    spec = gate_spec(plan, item)
+    kind = registered_gate(spec)
+    if kind:  # arm C: waits for two columns' verdicts, then pending or skipped
+        return GATE_KINDS[kind](plan, item, spec[kind])
     ok, why = gate(plan, item)
     if not ok:
         return "blocked", why

@@ -158,7 +158,8 @@ def format_status(table: pd.DataFrame, parallel: int = 1, evaluations_first: boo
     train = table[table["kind"] != "eval"]
     lines = [f"{len(table)} items: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATES),
              f"env steps: {int(train['env_steps'].sum()):,} of {int(train['env_steps_planned'].sum()):,}"
-             f" planned (phase-2 runs skipped as never learned count as planned)",
+             f" planned (phase-2 runs not yet skipped as never learned, and arm-C runs waiting "
+             f"for the verdicts that decide whether they run, count as planned)",
              f"ETA: {wall_clock_hours(table, parallel, evaluations_first):.1f} h of wall clock "
              f"at {parallel} "
              f"run(s) at a time, {table['eta_h'].sum():.1f} h of remaining work (measured "

@@ -1,0 +1,214 @@
+"""Arm C of tranche 2 (vicesbook.campaign.sensitivity): the registered groups cover every field
+in which the presets differ; its runs wait until both compared columns are settled, then run
+only the action spaces of a claim that turns, and are skipped, with the reason, elsewhere."""
+
+import json
+
+import pandas as pd
+import pytest
+
+from vicesbook.campaign.plan import load_plan, plan_path, training_items
+from vicesbook.campaign.scheduler import run_campaign
+from vicesbook.campaign.sensitivity import (claim_spaces, examined, report_lines,
+                                            sensitivity_findings, turn_state)
+from vicesbook.campaign.state import item_state
+from vicesbook.campaign.status import status_table
+from vicesbook.tasks.settings import PRESETS, resolve_settings
+
+
+def test_arm_c_covers_every_field_in_which_the_presets_differ():
+    plan = load_plan(plan_path())
+    spec = plan.data["tranche2"]["sensitivity"]
+    arms = [a for a in plan.data["tranche2"]["arms"] if "turns" in a.get("gate", {})]
+    assert {a["tasks"][0] for a in arms} == {"door", "path_following"}
+    names = [a["name"] for a in plan.data["tranche2"]["arms"]]
+    # issue 34's order: A (lineage_state) and B before C, C before D (the wiping proof)
+    assert names.index("lineage_state") < names.index("sensitivity_door") < \
+        names.index("lineage_wiping_proof")
+    for arm in arms:
+        task = arm["tasks"][0]
+        base, other = PRESETS[task]["paper_text"], PRESETS[task]["lineage"]
+        differ = {k for k, v in base.to_dict().items() if k != "name" and v != other.to_dict()[k]}
+        tested = []
+        for phase in arm["phases"]:
+            mix = plan.data[phase]["task_options"][task]["settings"]
+            tested += mix["fields"]
+            # each phase is paper_text with exactly its group taken from lineage
+            got = resolve_settings(task, mix).to_dict()
+            assert {k for k in got if k != "name" and got[k] != base.to_dict()[k]} == \
+                set(mix["fields"]) & differ
+        for key in ("evaluation_only", "no_effect"):
+            tested += [f for g in spec.get(key, []) if g["task"] == task for f in g["fields"]]
+        assert sorted(tested) == sorted(differ), task  # every differing field, each once
+        # the runs: the arm's phases x 8 spaces x seeds 0-2, Panda and Sawyer evaluations
+        items = [it for it in training_items(plan) if it.phase in arm["phases"]]
+        assert len(items) == len(arm["phases"]) * 8 * 3 and {it.seed for it in items} == {0, 1, 2}
+        assert set(arm["phases"]) <= set(plan.data["transfer"]["phases"])
+    # claim 2 (phase 2) is left out, with its reason in the plan
+    assert 2 not in sum((a["gate"]["turns"] for a in arms), [])
+
+
+def test_a_sensitivity_phase_builds_the_mixed_task(tmp_path):
+    plan = load_plan(plan_path())
+    from vicesbook.tasks import make
+    item = next(it for it in training_items(plan) if it.id == "sens_door_start/door/vices/s0")
+    env = make("door", "panda", "vices", seed=0, **item.task_options)
+    st = env.task.settings
+    assert (st.name, st.start, st.reward, st.joint_limit_margin) == (
+        "paper_text+lineage:start", "on_handle", "paper_text", 0.01)
+    lineage = make("door", "panda", "vices", seed=0, settings="lineage")
+    env.reset(), lineage.reset()
+    # the same start posture as the lineage door (the wrist 0.61 rad from its limit)
+    assert env.physics.data.qpos[:7] == pytest.approx(lineage.physics.data.qpos[:7], abs=1e-12)
+
+
+TOY = """
+name = "toy arm C"
+runs_dir = "runs"
+[defaults]
+robot = "panda"
+seeds = [0, 1]
+workers = 0
+[ppo]
+num_envs = 1
+rollout_steps = 100
+epochs = 1
+minibatches = 2
+norm_reward = false
+[estimates]
+samples_per_second = { toy_early_end = 3000 }
+startup_seconds = 2
+[phase1]
+tasks = ["toy_early_end"]
+action_spaces = ["ee_low", "vices"]
+steps = 200
+profile = "paper"
+task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
+[other]
+tasks = ["toy_early_end"]
+action_spaces = ["ee_low", "vices"]
+steps = 200
+profile = "paper"
+task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
+[sens_a]
+tasks = ["toy_early_end"]
+action_spaces = ["ee_low", "vices"]
+steps = 200
+profile = "paper"
+task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
+[transfer]
+robots = ["panda"]
+episodes = 2
+phases = ["phase1", "other", "sens_a"]
+[tranche2]
+[tranche2.statistics]
+min_seeds = 2
+[[tranche2.columns]]
+name = "A"
+seeds = [0, 1]
+[[tranche2.columns]]
+name = "B"
+seeds = [0, 1]
+phases = { phase1 = "other" }
+[[tranche2.claims]]
+id = 1
+task = "toy_early_end"
+phase = "phase1"
+rule = "vices succeeds"
+[[tranche2.claims.conditions]]
+kind = "above"
+statistic = "eval_success"
+value = 0.5
+spaces = ["vices"]
+[[tranche2.claims]]
+id = 2
+task = "toy_early_end"
+phase = "phase1"
+rule = "ee_low succeeds"
+[[tranche2.claims.conditions]]
+kind = "above"
+statistic = "eval_success"
+value = 0.5
+spaces = ["ee_low"]
+[tranche2.sensitivity]
+compare = ["A", "B"]
+seeds = [0]
+[[tranche2.arms]]
+name = "B"
+phases = ["other"]
+tasks = ["toy_early_end"]
+seeds = [0, 1]
+[[tranche2.arms]]
+name = "C"
+phases = ["sens_a"]
+tasks = ["toy_early_end"]
+seeds = [0]
+gate = { turns = [1, 2] }
+"""
+
+
+def _settle(plan, phase, space, successes):
+    """A finished, evaluated run per seed with constructed evaluation successes."""
+    for seed, success in enumerate(successes):
+        run = plan.runs_dir / phase / "toy_early_end" / space / f"s{seed}"
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "done.json").write_text(json.dumps({"env_steps": 200}))
+        pd.DataFrame({"phase": phase, "task": "toy_early_end", "action_space": space,
+                      "robot": "panda", "train_seed": seed, "episode": [0, 1],
+                      "success": success, "return": 1.0, "joint_limit_hits": 0}
+                     ).to_csv(run / "eval_panda.csv", index=False)
+
+
+def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
+    (tmp_path / "plan.toml").write_text(TOY)
+    plan = load_plan(tmp_path / "plan.toml")
+    sens = {it.action_space: it for it in training_items(plan) if it.phase == "sens_a"}
+    state, why = item_state(plan, sens["vices"])
+    assert state == "blocked"
+    assert "waits until 'A' and 'B' are settled for claims 1, 2 (16 runs or evaluations left" in why
+    # column A: both spaces succeed; column B: vices fails (claim 1 turns), ee_low succeeds
+    _settle(plan, "phase1", "vices", [[0.9, 1.0], [1.0, 0.95]])
+    _settle(plan, "phase1", "ee_low", [[1.0, 1.0], [0.9, 1.0]])
+    _settle(plan, "other", "ee_low", [[1.0, 0.95], [1.0, 1.0]])
+    assert item_state(load_plan(tmp_path / "plan.toml"), sens["vices"])[0] == "blocked"
+    _settle(plan, "other", "vices", [[0.1, 0.0], [0.0, 0.2]])
+    plan = load_plan(tmp_path / "plan.toml")  # a fresh plan: no answer kept from before
+    assert turn_state(plan, sens["vices"], [1, 2]) == ("pending", "")
+    state, why = item_state(plan, sens["ee_low"])
+    assert state == "skipped"
+    assert why == ("no claim that reads ee_low turns between 'A' and 'B': claim 1: reproduced "
+                   "(holds) / not reproduced (fails); claim 2: reproduced (holds) / reproduced "
+                   "(holds)")
+    # the campaign trains and evaluates the one run that may start (real PPO on the toy task)
+    run_campaign(hours=0.1, plan=plan, verbose=False)
+    states = status_table(load_plan(tmp_path / "plan.toml")).set_index("item")["state"]
+    assert states["sens_a/toy_early_end/vices/s0"] == "done"
+    assert states["eval:sens_a/toy_early_end/vices/s0:panda"] == "done"
+    assert states["sens_a/toy_early_end/ee_low/s0"] == "skipped"
+    assert states["eval:sens_a/toy_early_end/ee_low/s0:panda"] == "skipped"
+    # the findings: the toy never ends early, so the add-one run succeeds like column A; it
+    # does not give B's outcome, and one seed is below min_seeds
+    table = sensitivity_findings(load_plan(tmp_path / "plan.toml")).set_index(["claim", "group"])
+    row = table.loc[(1, "sens_a")]
+    assert (row["settled"], row["examined"], row["turns"]) == (True, True, False)
+    assert (row["base_verdict"], row["other_verdict"]) == ("reproduced", "not reproduced")
+    assert row["verdict"] == "insufficient data" and row["seeds"] == "0"
+    assert not table.loc[(2, "sens_a"), "examined"]
+    text = "\n".join(report_lines(plan, table.reset_index()))
+    assert "### Claim 1 (toy_early_end): examined" in text
+    assert "| sens_a |  | 0 | insufficient data | insufficient | no |" in text
+    assert "### Claim 2 (toy_early_end): not examined (it does not turn)" in text
+
+
+def test_a_claim_turns_on_its_verdict_or_on_one_condition():
+    row = lambda verdict, conditions: {"verdict": verdict, "conditions": conditions}  # noqa
+    assert examined(row("reproduced", "holds holds"), row("not reproduced", "holds fails"))
+    assert examined(row("reproduced", "holds holds"), row("inconclusive", "holds unresolved"))
+    # both not reproduced, but one condition holds in one and fails in the other
+    assert examined(row("not reproduced", "fails holds"), row("not reproduced", "fails fails"))
+    assert not examined(row("not reproduced", "fails unresolved"),
+                        row("not reproduced", "fails holds"))
+    assert not examined(row("inconclusive", "unresolved"), row("not reproduced", "fails"))
+    assert claim_spaces({"conditions": [{"spaces": ["a", "b"]}, {"space": "c",
+                                                                  "among": ["a", "d"]}]}) == \
+        ["a", "b", "c", "d"]
