@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -84,7 +85,11 @@ def test_a_two_node_cluster_without_a_shared_disk_survives_a_node_kill(tmp_path)
     # a node's death is noticed within ~2 s instead of the default ~30 s
     fast = {"RAY_health_check_period_ms": "500", "RAY_health_check_failure_threshold": "3",
             "RAY_health_check_initial_delay_ms": "500"}
-    base = {**os.environ, **fast, "RAY_USAGE_STATS_ENABLED": "0"}
+    # Ray >= 2.59 starts a head with token authentication when it finds a token (and some
+    # hosts turn it on for every `ray start --head`): one token, in every process's
+    # environment, as a real cluster's nodes and driver share it
+    auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    base = {**os.environ, **fast, **auth, "RAY_USAGE_STATS_ENABLED": "0"}
     common = ["--num-cpus", "1", "--disable-usage-stats"]
     out = tmp_path / "driver.out"
     driver = None
