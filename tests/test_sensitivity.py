@@ -39,7 +39,11 @@ def test_arm_c_covers_every_field_in_which_the_presets_differ():
                 set(mix["fields"]) & differ
         for key in ("evaluation_only", "no_effect"):
             tested += [f for g in spec.get(key, []) if g["task"] == task for f in g["fields"]]
-        assert sorted(tested) == sorted(differ), task  # every differing field, each once
+        assert set(tested) == differ, task  # every differing field
+        # a field in two groups: only the door's unsafe-step penalty, which the lineage reward
+        # pays as well as the arm-contact rule
+        twice = {f for f in tested if tested.count(f) > 1}
+        assert twice == ({"arm_contact_penalty"} if task == "door" else set()), task
         # the runs: the arm's phases x 8 spaces x seeds 0-2, Panda and Sawyer evaluations
         items = [it for it in training_items(plan) if it.phase in arm["phases"]]
         assert len(items) == len(arm["phases"]) * 8 * 3 and {it.seed for it in items} == {0, 1, 2}
@@ -170,9 +174,16 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     _settle(plan, "phase1", "vices", [[0.9, 1.0], [1.0, 0.95]])
     _settle(plan, "phase1", "ee_low", [[1.0, 1.0], [0.9, 1.0]])
     _settle(plan, "other", "ee_low", [[1.0, 0.95], [1.0, 1.0]])
-    assert item_state(load_plan(tmp_path / "plan.toml"), sens["vices"])[0] == "blocked"
+    table = status_table(plan).set_index("item")
+    assert table.loc["sens_a/toy_early_end/vices/s0", "state"] == "blocked"
+    # it waits for the last of the missing items, in plan order
+    assert table.loc["sens_a/toy_early_end/vices/s0", "after"] == \
+        "eval:other/toy_early_end/vices/s1:panda"
     _settle(plan, "other", "vices", [[0.1, 0.0], [0.0, 0.2]])
-    plan = load_plan(tmp_path / "plan.toml")  # a fresh plan: no answer kept from before
+    # the same plan object: a new pass (a status table, the scheduler) reads the files again
+    table = status_table(plan).set_index("item")
+    assert table.loc["sens_a/toy_early_end/vices/s0", ["state", "after"]].tolist() == \
+        ["pending", ""]
     assert turn_state(plan, sens["vices"], [1, 2]) == ("pending", "")
     state, why = item_state(plan, sens["ee_low"])
     assert state == "skipped"
@@ -198,6 +209,23 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     assert "### Claim 1 (toy_early_end): examined" in text
     assert "| sens_a |  | 0 | insufficient data | insufficient | no |" in text
     assert "### Claim 2 (toy_early_end): not examined (it does not turn)" in text
+
+
+def test_a_turns_gate_names_claims_it_can_judge(tmp_path):
+    # a claim of another task, or a gate that names a proof run too
+    bad = {"another task": TOY.replace('task = "toy_early_end"\nphase = "phase1"\nrule = "ee_low',
+                                       'task = "door"\nphase = "phase1"\nrule = "ee_low'),
+           "both": TOY.replace("gate = { turns = [1, 2] }",
+                               'gate = { turns = [1, 2], run = "phase1/toy_early_end/vices/s0" }')}
+    for name, body in bad.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "plan.toml").write_text(body)
+        plan = load_plan(tmp_path / name / "plan.toml")
+        item = next(it for it in training_items(plan) if it.phase == "sens_a")
+        match = ("claim 2 .door, phase1. cannot gate it" if name == "another task"
+                 else "names more than one of run, turns")
+        with pytest.raises(ValueError, match=match):
+            item_state(plan, item)
 
 
 def test_a_claim_turns_on_its_verdict_or_on_one_condition():

@@ -59,6 +59,8 @@ def test_mixed_settings_take_named_fields_from_the_other_preset():
     with pytest.raises(ValueError, match="unknown field.s. horizon; DoorSettings fields: "
                                          "unsafe_success, joint_limit_margin, start"):
         resolve_settings("door", {"base": "paper_text", "take": "lineage", "fields": ["horizon"]})
+    with pytest.raises(ValueError, match="fields is a list of field names, got the string"):
+        resolve_settings("door", {"base": "paper_text", "take": "lineage", "fields": "start"})
     with pytest.raises(ValueError, match="no fields given"):
         resolve_settings("door", {"base": "paper_text", "take": "lineage", "fields": []})
     with pytest.raises(ValueError, match="take the keys base, take, fields; got base, field"):

@@ -202,7 +202,10 @@ def turned_by(f: Findings, claim: int) -> str:
     if not rows["examined"].astype(bool).any():
         return "-"
     named = list(rows.loc[rows["turns"].astype(bool), "group"])
-    return ", ".join(named) if named else "none"
+    if named:
+        return ", ".join(named)
+    return "add-one runs not finished" if (rows["verdict"] == "insufficient data").any() \
+        else "none"
 
 
 __all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "turned_by", "Findings"]

@@ -42,14 +42,30 @@ def gate_conditions(spec: dict) -> list[tuple[str, str, float, str]]:
 
 
 # Gate kinds judged by a module above this one, registered by it: ``{kind: state(plan, item,
-# spec[kind]) -> (state, why)}`` with state pending, blocked or skipped. Arm C's ``turns``
-# (the verdicts of two columns) is registered by vicesbook.campaign.sensitivity, which the
-# package imports, so that an item's state never imports the findings it may depend on.
+# spec[kind]) -> (state, why)}`` with state pending, blocked or skipped, and what the item
+# waits for (``campaign status``'s ``after``). Arm C's ``turns`` (the verdicts of two columns)
+# is registered by vicesbook.campaign.sensitivity, which the package imports, so that an
+# item's state never imports the findings it may depend on.
 GATE_KINDS: dict = {}
+GATE_PREREQUISITES: dict = {}
+_PASS_HOOKS: list = []
 
 
-def register_gate(kind: str, state) -> None:
+def register_gate(kind: str, state, prerequisite=None, new_pass=None) -> None:
+    """Register a gate kind: its ``state`` and ``prerequisite`` functions, and ``new_pass``
+    (plan), called by :func:`new_pass` to drop what it read from the run directories."""
     GATE_KINDS[kind] = state
+    if prerequisite is not None:
+        GATE_PREREQUISITES[kind] = prerequisite
+    if new_pass is not None and new_pass not in _PASS_HOOKS:
+        _PASS_HOOKS.append(new_pass)
+
+
+def new_pass(plan: Plan) -> None:
+    """Before a pass over the items (the scheduler's choice of what starts, a status table):
+    the registered gate kinds read the run directories afresh."""
+    for hook in _PASS_HOOKS:
+        hook(plan)
 
 
 def registered_gate(spec: dict | None) -> str:
@@ -58,6 +74,9 @@ def registered_gate(spec: dict | None) -> str:
     if not kinds and spec and "run" not in spec:
         raise ValueError(f"plan gate {spec!r} names no proof run and no gate kind; kinds: "
                          f"run, {', '.join(GATE_KINDS) or '(none registered)'}")
+    if kinds and (len(kinds) > 1 or "run" in spec):
+        raise ValueError(f"plan gate {spec!r} names more than one of run, "
+                         f"{', '.join(GATE_KINDS)}: give one")
     return kinds[0] if kinds else ""
 
 
@@ -185,7 +204,11 @@ def _prerequisite(plan: Plan, item: Item) -> str:
     if item.kind == "continue":
         return f"eval:{_source_item(plan, item).id}:panda"
     spec = gate_spec(plan, item)
-    if spec and "run" in spec and item.run_id != spec["run"]:
+    kind = registered_gate(spec)
+    if kind:
+        why = GATE_PREREQUISITES.get(kind)
+        return why(plan, item, spec[kind]) if why else ""
+    if spec and item.run_id != spec["run"]:
         evaluation = any(source == "evaluation" for *_, source in gate_conditions(spec))
         return f"eval:{spec['run']}:panda" if evaluation else spec["run"]
     return ""

@@ -15,6 +15,7 @@ import pandas as pd
 from vicesbook.campaign.cluster import SNAPSHOT_SECONDS, RayItems
 from vicesbook.campaign.execute import _item_command, _item_log, _run_subprocess
 from vicesbook.campaign.plan import Item, Plan, _phase_steps, load_plan, training_items, work_items
+from vicesbook.campaign.rules import new_pass
 from vicesbook.campaign.state import _env_steps_done, item_state
 from vicesbook.campaign.status import (_item_seconds, _iteration_seconds, measured_rates,
                                        status_table)
@@ -35,6 +36,7 @@ def next_items(plan: Plan, busy: set[str], deadline: float, retry_failed: bool =
     round-robin order; an item whose next step (an iteration, or a whole evaluation) cannot end
     before ``deadline`` is left out."""
     rates = rates if rates is not None else measured_rates(plan)
+    new_pass(plan)  # gates that read the run directories read them afresh
     startup = float(plan.data.get("estimates", {}).get("startup_seconds", 20))
     evals, trains = [], []
     now = time.time()

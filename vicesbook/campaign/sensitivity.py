@@ -18,13 +18,12 @@ on the score) need no run: the base column's evaluation episodes are re-scored.
 from __future__ import annotations
 
 import os
-import time
 
 import pandas as pd
 
 from vicesbook.campaign.plan import Plan, arms
 from vicesbook.campaign.revised import _phase, columns, condition_spaces, judge_claim
-from vicesbook.campaign.rules import register_gate
+from vicesbook.campaign.rules import item_arm, register_gate
 
 _BOTH = {"holds", "fails"}
 
@@ -34,13 +33,28 @@ def design(plan: Plan) -> dict:
     return dict(plan.data.get("tranche2", {}).get("sensitivity", {}))
 
 
-def _claims(plan: Plan, ids) -> list[dict]:
+def _claims(plan: Plan, ids, arm: dict | None = None) -> list[dict]:
+    """The tranche-2 claims ``ids``; with ``arm``, checked to be ones arm C can judge: of the
+    arm's own task, on a phase that trains from scratch (a continued phase's runs can be
+    skipped as never learned, so its columns would never settle), and the arm's ``claims``."""
     by_id = {c["id"]: c for c in plan.data.get("tranche2", {}).get("claims", [])}
     unknown = [i for i in ids if i not in by_id]
     if unknown:
         raise ValueError(f"plan arm C names unknown claim(s) {unknown}; tranche-2 claims: "
                          f"{sorted(by_id)}")
-    return [by_id[i] for i in ids]
+    out = [by_id[i] for i in ids]
+    if arm is not None:
+        for c in out:
+            phase = plan.data.get(c["phase"], {})
+            if c["task"] not in arm["tasks"] or "from" in phase:
+                raise ValueError(
+                    f"plan arm {arm['name']!r}: claim {c['id']} ({c['task']}, {c['phase']}) "
+                    f"cannot gate it: a turns gate names claims of the arm's tasks "
+                    f"({', '.join(arm['tasks'])}) on a phase trained from scratch")
+        if sorted(arm.get("claims", ids)) != sorted(ids):
+            raise ValueError(f"plan arm {arm['name']!r}: its claims {arm.get('claims')} and its "
+                             f"gate's turns {list(ids)} differ")
+    return out
 
 
 def _compared(plan: Plan) -> list[dict]:
@@ -53,44 +67,71 @@ def _compared(plan: Plan) -> list[dict]:
     return [cols[n] for n in names]
 
 
+def _conditions(claim: dict):
+    """A claim's conditions, each ``any`` condition's sub-conditions too."""
+    for cond in claim["conditions"]:
+        yield cond
+        yield from cond.get("of", [])
+
+
 def claim_spaces(claim: dict) -> list[str]:
     """Every action space a claim's conditions read."""
     return list(dict.fromkeys(sp for cond in claim["conditions"]
                               for sp in condition_spaces(cond)))
 
 
-def _reads_sawyer(claim: dict) -> bool:
-    return any(c.get("robot") == "sawyer" or c["statistic"] == "transfer_drop"
-               for c in claim["conditions"])
+def _files(claim: dict) -> list[str]:
+    """The files of each run a claim reads: the finished run, its Panda evaluation, the
+    Sawyer's where a condition reads it, and the Panda trace where claim 10's statistic does."""
+    conds = list(_conditions(claim))
+    files = ["done.json", "eval_panda.csv"]
+    if any(c.get("robot") == "sawyer" or c.get("statistic") == "transfer_drop" for c in conds):
+        files.append("eval_sawyer.csv")
+    if any(c.get("statistic") == "stiffness_rise_hits" for c in conds):
+        files.append("trace_panda.csv")
+    return files
 
 
-MISSING_SECONDS = 5.0  # how long missing_runs' answer is reused (a status asks once per item)
+def forget_file_state(plan: Plan) -> None:
+    """Drop what arm C read from the run directories (:func:`missing_runs`), so that the
+    next question reads them again: the scheduler calls it before each pass over the items,
+    as does a status table."""
+    plan.__dict__.pop("_files_missing", None)
 
 
 def missing_runs(plan: Plan, claims: list[dict]) -> list[str]:
     """The runs or evaluations, of both compared columns, that the claims read and that are
-    not finished yet (empty: the columns are settled for these claims). The answer is kept on
-    ``plan`` for ``MISSING_SECONDS``: every arm-C item of a status table asks it."""
+    not finished yet (empty: the columns are settled for these claims), in plan order. Read
+    once per pass over the items (see :func:`forget_file_state`): every arm-C item of a status
+    table asks it."""
     key = tuple(c["id"] for c in claims)
-    memo = plan.__dict__.setdefault("_missing", {})
-    now = time.monotonic()
-    if key in memo and now - memo[key][0] < MISSING_SECONDS:
-        return list(memo[key][1])
+    memo = plan.__dict__.setdefault("_files_missing", {})
+    if key in memo:
+        return list(memo[key])
     out = []
     root = str(plan.runs_dir)
     for column in _compared(plan):
         for claim in claims:
-            phase = _phase(column, claim["phase"])
-            files = ["done.json", "eval_panda.csv"] + (["eval_sawyer.csv"]
-                                                      if _reads_sawyer(claim) else [])
-            for seed in column["seeds"]:
-                for space in claim_spaces(claim):
-                    run = f"{phase}/{claim['task']}/{space}/s{seed}"
-                    out += [f"{run}/{name}" for name in files
-                            if not os.path.exists(os.path.join(root, run, name))]
-    out = list(dict.fromkeys(out))
-    memo[key] = (now, out)
-    return list(out)
+            phases = {_phase(column, c.get("phase", claim["phase"]))
+                      for c in _conditions(claim)} or {_phase(column, claim["phase"])}
+            for phase in sorted(phases):
+                for seed in column["seeds"]:
+                    for space in claim_spaces(claim):
+                        run = f"{phase}/{claim['task']}/{space}/s{seed}"
+                        out += [f"{run}/{name}" for name in _files(claim)
+                                if not os.path.exists(os.path.join(root, run, name))]
+    memo[key] = list(dict.fromkeys(out))
+    return list(memo[key])
+
+
+def _missing_item(path: str) -> str:
+    """The work item that writes a missing file: ``phase/task/space/sN/done.json`` is the
+    run's training, an ``eval_<robot>.csv`` (or the Panda trace) its evaluation on the robot."""
+    run, name = path.rsplit("/", 1)
+    if name == "done.json":
+        return run
+    robot = "panda" if name.startswith("trace_") else name[len("eval_"):-len(".csv")]
+    return f"eval:{run}:{robot}"
 
 
 def examined(a: dict, b: dict) -> bool:
@@ -103,36 +144,35 @@ def examined(a: dict, b: dict) -> bool:
                                                b["conditions"].split()))
 
 
-def turns(plan: Plan, claim_ids) -> tuple[bool, dict]:
-    """``(settled, {claim id: (row of the first column, row of the second)})`` for the
-    claims; the rows only once settled. Kept on ``plan`` while the same files are missing, so
-    that the state of every arm-C item does not judge the claims again."""
+def turns(plan: Plan, claim_ids, data=None) -> tuple[bool, dict, list[str]]:
+    """``(settled, {claim id: (row of the first column, row of the second)}, missing)`` for
+    the claims; the rows only once settled (``missing``: :func:`missing_runs`). The rows are
+    kept on ``plan`` once settled (finished runs and evaluations never change), so that the
+    state of every arm-C item does not judge the claims again."""
     claims = _claims(plan, list(claim_ids))
     missing = missing_runs(plan, claims)
-    key = (tuple(c["id"] for c in claims), tuple(missing))
+    if missing:
+        return False, {}, missing
+    key = tuple(c["id"] for c in claims)
     memo = plan.__dict__.setdefault("_turns", {})
     if key not in memo:
-        rows = {}
-        if not missing:
+        if data is None:
             from vicesbook.campaign.findings import _Data
             data = _Data(plan)
-            first, second = _compared(plan)
-            rows = {c["id"]: (judge_claim(data, first, c), judge_claim(data, second, c))
-                    for c in claims}
-        memo[key] = (not missing, rows, missing)
-    settled, rows, _ = memo[key]
-    return settled, rows
+        first, second = _compared(plan)
+        memo[key] = {c["id"]: (judge_claim(data, first, c), judge_claim(data, second, c))
+                     for c in claims}
+    return True, memo[key], []
 
 
 def turn_state(plan: Plan, item, claim_ids) -> tuple[str, str]:
     """The state of an arm-C training item whose run directory holds nothing yet: blocked
     until the compared columns are settled for the arm's claims, then pending if an examined
     claim reads its action space, else skipped (with the verdicts that say why)."""
-    claims = _claims(plan, list(claim_ids))
-    settled, rows = turns(plan, claim_ids)
+    claims = _claims(plan, list(claim_ids), item_arm(plan, item))
+    settled, rows, missing = turns(plan, claim_ids)
     first, second = (c["name"] for c in _compared(plan))
     if not settled:
-        missing = missing_runs(plan, claims)
         return "blocked", (f"waits until {first!r} and {second!r} are settled for claims "
                            f"{', '.join(str(c['id']) for c in claims)} ({len(missing)} runs or "
                            f"evaluations left, e.g. {missing[0]})")
@@ -143,6 +183,20 @@ def turn_state(plan: Plan, item, claim_ids) -> tuple[str, str]:
                      f"({b['conditions']})" for c in claims for a, b in [rows[c["id"]]])
     return "skipped", (f"no claim that reads {item.action_space} turns between {first!r} and "
                        f"{second!r}: {said}")
+
+
+def turn_prerequisite(plan: Plan, item, claim_ids) -> str:
+    """The item an arm-C run waits for (``campaign status``'s ``after``): the last one, in
+    plan order, of the compared columns' missing runs and evaluations ("" once settled)."""
+    missing = missing_runs(plan, _claims(plan, list(claim_ids)))
+    if not missing:
+        return ""
+    from vicesbook.campaign.plan import work_items
+    order = plan.__dict__.get("_files_order")
+    if order is None or order[0] is not plan.data:
+        order = (plan.data, {it.id: k for k, it in enumerate(work_items(plan))})
+        plan.__dict__["_files_order"] = order
+    return max((_missing_item(m) for m in missing), key=lambda i: order[1].get(i, -1))
 
 
 def _group_fields(plan: Plan, phase: str, task: str) -> list[str]:
@@ -185,8 +239,8 @@ def sensitivity_findings(plan: Plan, data=None) -> pd.DataFrame:
     first, second = _compared(plan)
     rows = []
     for arm in sensitivity_arms(plan):
-        settled, pairs = turns(plan, arm["gate"]["turns"])
-        left = len(missing_runs(plan, _claims(plan, arm["gate"]["turns"])))
+        settled, pairs, missing = turns(plan, arm["gate"]["turns"], data)
+        left = len(missing)
         groups = [(ph, _group_fields(plan, ph, arm["tasks"][0]),
                    {"name": f"{spec.get('base', 'paper_text')} + {ph}",
                     "seeds": list(arm["seeds"]), "phases": {"phase1": ph}}, data)
@@ -262,7 +316,8 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
     return lines
 
 
-register_gate("turns", turn_state)
+register_gate("turns", turn_state, turn_prerequisite, forget_file_state)
 
-__all__ = ["design", "claim_spaces", "missing_runs", "examined", "turns", "turn_state",
+__all__ = ["design", "claim_spaces", "missing_runs", "forget_file_state", "examined", "turns",
+           "turn_state", "turn_prerequisite",
            "sensitivity_findings", "report_lines"]

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from vicesbook.campaign.plan import Item, Plan, _phase_steps, load_plan, training_items, work_items
-from vicesbook.campaign.rules import _prerequisite
+from vicesbook.campaign.rules import _prerequisite, new_pass
 from vicesbook.campaign.state import _env_steps_done, item_state
 
 STATES = ("done", "running", "partial", "pending", "blocked", "skipped", "failed")
@@ -78,6 +78,7 @@ def status_table(plan: Plan | None = None) -> pd.DataFrame:
     """One row per work item: state, env steps done / planned, estimated remaining time, the
     item it waits for (``after``, see :func:`_prerequisite`) and a note."""
     plan = plan or load_plan()
+    new_pass(plan)
     rates = measured_rates(plan)
     rows = []
     for item in work_items(plan):

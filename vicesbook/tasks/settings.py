@@ -291,6 +291,9 @@ def mixed_settings(task: str, spec: dict) -> _Settings:
         if spec[key] not in PRESETS[task]:
             raise ValueError(f"mixed task settings: unknown {key} preset {spec[key]!r}; choose "
                              f"one of {', '.join(PRESETS[task])}")
+    if isinstance(spec["fields"], str):
+        raise ValueError(f"mixed task settings: fields is a list of field names, got the string "
+                         f"{spec['fields']!r}")
     names = list(spec["fields"])
     cls = SETTINGS_CLASSES[task]
     valid = [f.name for f in fields(cls) if f.name != "name"]
