@@ -308,6 +308,21 @@ def test_settings_are_recorded_in_the_run_config(tmp_path):
     assert cfg["env_spec"]["options"]["settings"] == "lineage"
     assert cfg["task_settings"] == PRESETS["door"]["lineage"].to_dict()
     assert PathSettings().name == "custom"
+    # a preset edited after the run was trained (here: the record says so) is refused on
+    # resume and on evaluation, naming the field; an explicit settings override still evaluates
+    from vicesbook.experiments.evaluate import evaluate
+    cfg["task_settings"]["arm_contact_penalty"] = 25.0
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    edited = "task settings .lineage. changed since it was trained: arm_contact_penalty was 25.0"
+    with pytest.raises(ValueError, match="cannot resume .*" + edited):
+        train("door", "panda", "vices", seed=0, steps=400, out=tmp_path, workers=0, resume=True,
+              task_options={"settings": "lineage"}, show_progress=False, extend=True,
+              ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1, "minibatches": 2})
+    with pytest.raises(ValueError, match="cannot evaluate .*" + edited):
+        evaluate(tmp_path / "checkpoint.pt", episodes=1)
+    table = evaluate(tmp_path / "checkpoint.pt", episodes=1,
+                     task_options={"settings": cfg["task_settings"]})
+    assert len(table) == 1
 
 
 def test_an_arm_contact_ends_the_lineage_door_but_not_the_paper_text_one():

@@ -16,6 +16,7 @@ import pandas as pd
 
 from vicesbook.experiments.provenance import code_version, portable_path
 from vicesbook.experiments.rundir import load_checkpoint
+from vicesbook.experiments.train import check_settings_unchanged
 from vicesbook.rl.ppo import Policy
 from vicesbook.rl.workers import EnvSpec, flatten
 
@@ -101,6 +102,9 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
                          f"it cannot be evaluated in {action_space!r}")
     trained_on = spec["robot"]
     spec["robot"] = robot or trained_on
+    if not (task_options or {}).get("settings"):  # the run's own settings: as recorded?
+        check_settings_unchanged(Path(checkpoint).parent, spec["task"], spec.get("options", {}),
+                                 "evaluate")
     if task_options:
         spec["options"] = {**spec.get("options", {}), **task_options}
     env_spec = EnvSpec(**spec)

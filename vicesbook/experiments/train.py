@@ -43,7 +43,7 @@ from tqdm.auto import tqdm
 
 from vicesbook.experiments.provenance import code_version, portable_path, software
 from vicesbook.experiments.rundir import (atomic_torch_save, atomic_write_bytes, ensure_writable,
-                                          load_checkpoint, lock_run)
+                                          load_checkpoint, lock_run, read_json)
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
 from vicesbook.tasks.settings import SETTINGS_CLASSES, resolve_settings
@@ -93,6 +93,25 @@ def _check_same_run(ckpt: dict, spec: EnvSpec, config: PPOConfig, path: Path,
                              f"call asks for {now:,}; pass extend=True (--extend) to change the "
                              f"run's total (its learning-rate schedule follows the new total)")
         raise ValueError(f"cannot resume {path}: PPO option {key} was {saved!r}, now {now!r}")
+
+
+def check_settings_unchanged(run_dir: str | Path, task: str, options: dict, what: str) -> None:
+    """Refuse to ``what`` (resume, evaluate) a run whose task settings, resolved today from
+    its options (a preset name, a mixed or full dict), differ from the fields its
+    ``config.json`` recorded (``task_settings``): a preset edited since the run was trained
+    would otherwise change its task silently. Runs recorded before task settings existed, and
+    tasks without settings, pass."""
+    recorded = (read_json(Path(run_dir) / "config.json") or {}).get("task_settings")
+    if not recorded or task not in SETTINGS_CLASSES:
+        return
+    now = resolve_settings(task, options.get("settings")).to_dict()
+    changed = [f"{k} was {recorded[k]!r}, now {now[k]!r}" for k in now
+               if k != "name" and k in recorded and recorded[k] != now[k]]
+    if changed:
+        raise ValueError(f"cannot {what} {run_dir}: its task settings "
+                         f"({recorded.get('name', '?')}) changed since it was trained: "
+                         f"{'; '.join(changed)}. To use the recorded values, pass them as the "
+                         f"settings (config.json's task_settings)")
 
 
 def train(task: str, robot: str = "panda", action_space: str = "vices", seed: int = 0,
@@ -152,6 +171,7 @@ def train(task: str, robot: str = "panda", action_space: str = "vices", seed: in
     if resume and ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
         _check_same_run(ckpt, spec, config, ckpt_path, extend=extend)
+        check_settings_unchanged(out, spec.task, spec.options, "resume")
         rows = ckpt["rows"]
     elif not resume and ckpt_path.exists():
         raise FileExistsError(f"{out} already holds a run; pass resume=True (--resume) to continue "
