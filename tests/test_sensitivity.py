@@ -205,9 +205,12 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     assert (row["base_verdict"], row["other_verdict"]) == ("reproduced", "not reproduced")
     assert row["verdict"] == "insufficient data" and row["seeds"] == "0"
     assert not table.loc[(2, "sens_a"), "examined"]
+    # the add-one run's own value (real PPO on a task whose every episode succeeds)
+    assert row["values"] == "eval_success (panda): vices 1 n=1 (s0 1)"
     text = "\n".join(report_lines(plan, table.reset_index()))
     assert "### Claim 1 (toy_early_end): examined" in text
     assert "| sens_a |  | 0 | insufficient data | insufficient | no |" in text
+    assert "- sens_a: eval_success (panda): vices 1 n=1 (s0 1)" in text
     assert "### Claim 2 (toy_early_end): not examined (it does not turn)" in text
 
 

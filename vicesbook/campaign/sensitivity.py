@@ -22,7 +22,8 @@ import os
 import pandas as pd
 
 from vicesbook.campaign.plan import Plan, arms
-from vicesbook.campaign.revised import _phase, columns, condition_spaces, judge_claim
+from vicesbook.campaign.revised import (_phase, _value_cell, columns, condition_spaces,
+                                        judge_claim)
 from vicesbook.campaign.rules import item_arm, register_gate
 
 _BOTH = {"holds", "fails"}
@@ -254,7 +255,8 @@ def sensitivity_findings(plan: Plan, data=None) -> pd.DataFrame:
         for claim in _claims(plan, arm["gate"]["turns"]):
             pair = pairs.get(claim["id"])
             for group, fields, column, source in groups:
-                row = judge_claim(source, column, claim)
+                values: list = []
+                row = judge_claim(source, column, claim, values)
                 rows.append({
                     "claim": claim["id"], "task": claim["task"], "group": group,
                     "fields": " ".join(fields), "seeds": row["seeds"],
@@ -268,8 +270,23 @@ def sensitivity_findings(plan: Plan, data=None) -> pd.DataFrame:
                     "turns": bool(pair and examined(*pair)
                                   and row["verdict"] == pair[1]["verdict"]
                                   and row["conditions"] == pair[1]["conditions"]),
-                    "reasons": row["reasons"]})
+                    "values": _values_text(values), "reasons": row["reasons"]})
     return pd.DataFrame(rows)
+
+
+def _values_text(values: list[dict]) -> str:
+    """The values behind a group's verdict: per statistic, each space's mean, t-interval, n
+    and per-seed values (as findings.md's tranche-2 section writes them)."""
+    if not values:
+        return ""
+    table = pd.DataFrame(values).drop_duplicates(subset=["statistic", "phase", "robot",
+                                                         "action_space"])
+    parts = []
+    for (statistic, phase, robot), g in table.groupby(["statistic", "phase", "robot"],
+                                                      sort=False):
+        cells = "; ".join(f"{r['action_space']} {_value_cell(r)}" for _, r in g.iterrows())
+        parts.append(f"{statistic} ({robot}): {cells}")
+    return " | ".join(parts)
 
 
 def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
@@ -308,6 +325,9 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
         for _, r in g.iterrows():
             lines.append(f"| {r['group']} | {r['fields']} | {r['seeds']} | {r['verdict']} | "
                          f"{r['conditions']} | {'yes' if r['turns'] else 'no'} |")
+        lines.append("")
+        lines += [f"- {r['group']}: {r['values']}" for _, r in g.iterrows()
+                  if isinstance(r["values"], str) and r["values"]]
         named = [r["group"] for _, r in g.iterrows() if r["turns"]]
         lines.append("")
         lines.append(f"Turned by: {', '.join(named)}." if named else
