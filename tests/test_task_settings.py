@@ -320,6 +320,10 @@ def test_settings_are_recorded_in_the_run_config(tmp_path):
               ppo_options={"num_envs": 1, "rollout_steps": 100, "epochs": 1, "minibatches": 2})
     with pytest.raises(ValueError, match="cannot evaluate .*" + edited):
         evaluate(tmp_path / "checkpoint.pt", episodes=1)
+    from vicesbook.experiments.train import branch
+    with pytest.raises(ValueError, match="cannot branch from .*" + edited):  # a phase 2
+        branch(tmp_path / "checkpoint.pt", tmp_path / "phase2", {"energy_penalty": 0.1}, 400)
+    assert not (tmp_path / "phase2" / "checkpoint.pt").exists()
     table = evaluate(tmp_path / "checkpoint.pt", episodes=1,
                      task_options={"settings": cfg["task_settings"]})
     assert len(table) == 1

@@ -33,7 +33,7 @@ from vicesbook.campaign import revised
 from vicesbook.campaign.findings import _bootstrap_settings, _Data, evaluate_condition, run_values
 from vicesbook.campaign.plan import training_items, work_items
 from vicesbook.campaign.revised import stiffness_rise_hits
-from vicesbook.experiments.rundir import atomic_write_text
+from vicesbook.experiments.rundir import atomic_write_text, read_json
 from vicesbook.experiments.stats import bootstrap_ci, per_seed_text
 
 SAWYER_VARIANTS = {"proximity": {"wipe_rule": "proximity"},
@@ -81,7 +81,7 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
     from tqdm.auto import tqdm
 
     from vicesbook.experiments.evaluate import evaluate
-    from vicesbook.tasks.settings import PRESETS
+    from vicesbook.tasks.settings import PRESETS, resolve_settings
     tr = plan.data.get("transfer", {})
     # variant by variant: the first variant's comparison across the 8 spaces is whole first
     todo = [(it, v) for v in variants for it in training_items(plan)
@@ -89,7 +89,12 @@ def run_sawyer_variants(plan, variants=tuple(SAWYER_VARIANTS), show_progress: bo
             and (it.run_dir(plan) / "done.json").exists()
             and not sawyer_variant_path(it.run_dir(plan), v).exists()]
     for item, variant in tqdm(todo, desc="re-analysis: Sawyer wiping", disable=not show_progress):
-        settings = PRESETS["wiping"]["paper_text"].replace(**SAWYER_VARIANTS[variant]).to_dict()
+        # the variant on the settings the run recorded (today's paper_text for runs older
+        # than the record, which is what they trained under)
+        recorded = (read_json(item.run_dir(plan) / "config.json") or {}).get("task_settings")
+        base = (resolve_settings("wiping", recorded) if recorded
+                else PRESETS["wiping"]["paper_text"])
+        settings = base.replace(**SAWYER_VARIANTS[variant]).to_dict()
         table = evaluate(item.run_dir(plan) / "checkpoint.pt", robot="sawyer",
                          episodes=int(tr.get("episodes", 20)), seed=int(tr.get("seed", 10_000)),
                          task_options={"settings": settings})

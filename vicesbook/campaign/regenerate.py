@@ -8,6 +8,7 @@ from pathlib import Path
 from vicesbook.campaign.findings import _Data, ablation, findings
 from vicesbook.campaign.plan import Plan, load_plan
 from vicesbook.campaign.report import findings_report, later_sections
+from vicesbook.campaign.rules import new_pass
 from vicesbook.campaign.tables import TABLES_PROVENANCE, _provenance, _write_table, runs_table
 from vicesbook.experiments.rundir import atomic_write_text
 
@@ -18,6 +19,7 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     ``tables.json`` (the code version that wrote them); returns their paths. A row's numbers
     change only when its run's files do, so a regeneration's diff is what the runs added."""
     plan = plan or load_plan()
+    new_pass(plan)  # the gates that read run directories read them afresh
     out, rows = {}, {}
     data = _Data(plan)  # one read of the curves and evaluations, for the tables and findings
     out["runs"] = _write_table(runs_table(plan), plan.root / "runs.csv", plan, rows)

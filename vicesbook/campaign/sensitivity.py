@@ -97,7 +97,8 @@ def forget_file_state(plan: Plan) -> None:
     """Drop what arm C read from the run directories (:func:`missing_runs`), so that the
     next question reads them again: the scheduler calls it before each pass over the items,
     as does a status table."""
-    plan.__dict__.pop("_files_missing", None)
+    for key in ("_files_missing", "_files_order", "_files_data"):
+        plan.__dict__.pop(key, None)
 
 
 def missing_runs(plan: Plan, claims: list[dict]) -> list[str]:
@@ -157,9 +158,10 @@ def turns(plan: Plan, claim_ids, data=None) -> tuple[bool, dict, list[str]]:
     key = tuple(c["id"] for c in claims)
     memo = plan.__dict__.setdefault("_turns", {})
     if key not in memo:
-        if data is None:
+        if data is None:  # one read of the tables per pass, for every arm's claims
             from vicesbook.campaign.findings import _Data
-            data = _Data(plan)
+            data = plan.__dict__.get("_files_data") or _Data(plan)
+            plan.__dict__["_files_data"] = data
         first, second = _compared(plan)
         memo[key] = {c["id"]: (judge_claim(data, first, c), judge_claim(data, second, c))
                      for c in claims}
@@ -193,11 +195,11 @@ def turn_prerequisite(plan: Plan, item, claim_ids) -> str:
     if not missing:
         return ""
     from vicesbook.campaign.plan import work_items
-    order = plan.__dict__.get("_files_order")
-    if order is None or order[0] is not plan.data:
-        order = (plan.data, {it.id: k for k, it in enumerate(work_items(plan))})
+    order = plan.__dict__.get("_files_order")  # once per pass (see forget_file_state)
+    if order is None:
+        order = {it.id: k for k, it in enumerate(work_items(plan))}
         plan.__dict__["_files_order"] = order
-    return max((_missing_item(m) for m in missing), key=lambda i: order[1].get(i, -1))
+    return max((_missing_item(m) for m in missing), key=lambda i: order.get(i, -1))
 
 
 def _group_fields(plan: Plan, phase: str, task: str) -> list[str]:

@@ -104,7 +104,8 @@ def wall_clock_hours(table: pd.DataFrame, parallel: int = 1,
     when one long run outlasts the others. A phase-2 run counts as if it will not be skipped;
     an item whose prerequisite failed, or that is blocked although its prerequisite is done (a
     gate whose conditions failed), as never starting."""
-    finished = set(table.loc[table["state"] == "done", "item"])
+    # an item waiting for a skipped one is not held by it
+    finished = set(table.loc[table["state"].isin(("done", "skipped")), "item"])
     left = table[~table["state"].isin(("done", "skipped", "failed"))
                  & ~((table["state"] == "blocked") & table["after"].isin(finished))]
     hours = dict(zip(left["item"], left["eta_h"]))

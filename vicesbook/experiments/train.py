@@ -96,8 +96,8 @@ def _check_same_run(ckpt: dict, spec: EnvSpec, config: PPOConfig, path: Path,
 
 
 def check_settings_unchanged(run_dir: str | Path, task: str, options: dict, what: str) -> None:
-    """Refuse to ``what`` (resume, evaluate) a run whose task settings, resolved today from
-    its options (a preset name, a mixed or full dict), differ from the fields its
+    """Refuse to ``what`` (resume, branch from, evaluate) a run whose task settings, resolved
+    today from its options (a preset name, a mixed or full dict), differ from the fields its
     ``config.json`` recorded (``task_settings``): a preset edited since the run was trained
     would otherwise change its task silently. Runs recorded before task settings existed, and
     tasks without settings, pass."""
@@ -276,6 +276,8 @@ def branch(source: str | Path, out: str | Path, task_options: dict | None = None
     """
     source, out = Path(source), Path(out)
     ckpt = load_checkpoint(source)
+    check_settings_unchanged(source.parent, ckpt["env_spec"]["task"],
+                             ckpt["env_spec"].get("options", {}), "branch from")
     out.mkdir(parents=True, exist_ok=True)
     target = out / "checkpoint.pt"
     if target.exists():
