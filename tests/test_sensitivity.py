@@ -9,8 +9,9 @@ import pytest
 
 from vicesbook.campaign.plan import load_plan, plan_path, training_items
 from vicesbook.campaign.scheduler import run_campaign
-from vicesbook.campaign.sensitivity import (claim_spaces, examined, report_lines,
-                                            sensitivity_findings, turn_state)
+from vicesbook.campaign.sensitivity import (claim_spaces, examined, reading, report_lines,
+                                            sensitivity_findings, summary_lines, summary_table,
+                                            turn_state, turned_by)
 from vicesbook.campaign.state import item_state
 from vicesbook.campaign.status import status_table
 from vicesbook.tasks.settings import PRESETS, resolve_settings
@@ -205,6 +206,22 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     assert (row["base_verdict"], row["other_verdict"]) == ("reproduced", "not reproduced")
     assert row["verdict"] == "insufficient data" and row["seeds"] == "0"
     assert not table.loc[(2, "sens_a"), "examined"]
+    flat = table.reset_index()
+    assert turned_by(flat, 1) == "add-one runs not finished" and turned_by(flat, 2) == "-"
+    # the closing summary: every column's verdict, arm C's answer, the reading
+    registered = pd.DataFrame({"claim": [1, 2], "task": "toy_early_end",
+                               "verdict": ["not reproduced", "reproduced"]})
+    from vicesbook.campaign.revised import revised_findings
+    summary = summary_table(plan, registered, revised_findings(plan)[0], flat)
+    assert summary.to_dict("records") == [
+        {"claim": 1, "task": "toy_early_end", "tranche 1 (registered)": "not reproduced",
+         "A": "reproduced", "B": "not reproduced", "arm C: turned by": "add-one runs not finished",
+         "reading": "reproduced only under paper_text"},
+        {"claim": 2, "task": "toy_early_end", "tranche 1 (registered)": "reproduced",
+         "A": "reproduced", "B": "reproduced", "arm C: turned by": "-",
+         "reading": "reproduced under both presets"}]
+    assert "| 1 | toy_early_end | not reproduced | reproduced | not reproduced | add-one runs " \
+        "not finished | reproduced only under paper_text |" in summary_lines(summary)
     # the add-one run's own value (real PPO on a task whose every episode succeeds)
     assert row["values"] == "eval_success (panda): vices 1 n=1 (s0 1)"
     text = "\n".join(report_lines(plan, table.reset_index()))
@@ -229,6 +246,20 @@ def test_a_turns_gate_names_claims_it_can_judge(tmp_path):
                  else "names more than one of run, turns")
         with pytest.raises(ValueError, match=match):
             item_state(plan, item)
+
+
+def test_the_reading_of_a_claim_under_both_presets():
+    assert reading("reproduced", "reproduced") == "reproduced under both presets"
+    assert reading("not reproduced", "reproduced", "sens_door_start") == (
+        "reproduced only under the authors' settings: the field group that turns it is "
+        "sens_door_start")
+    assert reading("not reproduced", "reproduced", "none").endswith(
+        "no single field group turns it")
+    assert reading("not reproduced", "reproduced").endswith(
+        "arm C's add-one runs name the field group")
+    assert reading("not reproduced", "not reproduced") == "not reproduced under either preset"
+    assert reading("inconclusive", "insufficient data") == \
+        "open: paper_text inconclusive, lineage insufficient data"
 
 
 def test_a_claim_turns_on_its_verdict_or_on_one_condition():

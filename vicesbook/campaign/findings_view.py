@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from vicesbook.campaign import sensitivity
 from vicesbook.campaign.plan import load_plan
 from vicesbook.paths import campaign_dir
 
@@ -162,50 +163,23 @@ def plot_claim(f: Findings, claim: int, ax=None):
 
 
 def takeaway(f: Findings) -> pd.DataFrame:
-    """The closing summary: per claim, one reading of its verdicts.
+    """The closing summary: per claim, one reading of its verdicts
+    (:func:`vicesbook.campaign.sensitivity.reading`), as findings.md's "at a glance" table.
 
     * reproduced: the revised rule reproduces it under both presets;
-    * reproduced only under the authors' settings: under lineage and not paper_text (the
-      sensitivity runs name the field that matters);
+    * reproduced only under the authors' settings: under lineage and not paper_text (arm C's
+      add-one runs name the field group that turns it);
     * not reproduced under either;
     * open: a column lacks seeds or its seeds cannot tell (inconclusive)."""
-    table = summary_table(f)
-    paper_col, lineage_col = "paper_text, all seeds 0-4", "lineage, seeds 0-4"
-    readings = []
-    for cid, row in table.iterrows():
-        p, lin = row.get(paper_col, "-"), row.get(lineage_col, "-")
-        turned = turned_by(f, cid)
-        if p == "reproduced" and lin == "reproduced":
-            reading = "reproduced under both presets"
-        elif lin == "reproduced" and p == "not reproduced":
-            reading = ("reproduced only under the authors' settings: " + (
-                f"the field group that turns it is {turned}" if turned != "-" else
-                "arm C's add-one runs name the field group"))
-        elif p == "not reproduced" and lin == "not reproduced":
-            reading = "not reproduced under either preset"
-        elif p == "reproduced" and lin == "not reproduced":
-            reading = "reproduced only under paper_text"
-        else:
-            reading = f"open: paper_text {p}, lineage {lin}"
-        readings.append({"claim": cid, "tranche 1 (registered)": row["tranche 1 (registered)"],
-                         "reading": reading, "turned by (arm C)": turned})
-    return pd.DataFrame(readings).set_index("claim")
+    table = sensitivity.summary_table(f.plan, f.registered, f.revised, f.sensitivity)
+    keep = ["claim", "tranche 1 (registered)", "reading", "arm C: turned by"]
+    return table[keep].rename(columns={"arm C: turned by": "turned by (arm C)"}
+                              ).set_index("claim")
 
 
 def turned_by(f: Findings, claim: int) -> str:
-    """Arm C's answer for a claim: the add-one groups that give the lineage outcome ("none"
-    when it was examined and no single group does; "-" while it is not examined)."""
-    t = f.sensitivity
-    if t is None or t.empty or claim not in set(t["claim"]):
-        return "-"
-    rows = t[t["claim"] == claim]
-    if not rows["examined"].astype(bool).any():
-        return "-"
-    named = list(rows.loc[rows["turns"].astype(bool), "group"])
-    if named:
-        return ", ".join(named)
-    return "add-one runs not finished" if (rows["verdict"] == "insufficient data").any() \
-        else "none"
+    """Arm C's answer for a claim (:func:`vicesbook.campaign.sensitivity.turned_by`)."""
+    return sensitivity.turned_by(f.sensitivity, claim)
 
 
 __all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "turned_by", "Findings"]

@@ -165,9 +165,10 @@ def _per_seed_note(row, steps: bool = False) -> str:
 
 def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[list[str], dict]:
     """Tranche 2's revised findings, arm C's sensitivity table and the re-analyses of tranche
-    1, as report lines and their tables (``tranche2_findings``, ``tranche2_values``,
-    ``sensitivity``, ``reanalysis``, ``reanalysis_verdicts``)."""
-    tables, lines = {}, []
+    1, then the closing summary per claim, as report lines and their tables
+    (``tranche2_findings``, ``tranche2_values``, ``sensitivity``, ``reanalysis``,
+    ``reanalysis_verdicts``, ``tranche2_summary``)."""
+    tables, lines, glance = {}, [], []
     if "tranche2" in plan.data:
         claims2, values2 = revised.revised_findings(plan, data)
         tables["tranche2_findings"], tables["tranche2_values"] = claims2, values2
@@ -175,13 +176,16 @@ def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[l
         if sensitivity.sensitivity_arms(plan):  # arm C: which task setting turns a verdict
             tables["sensitivity"] = sensitivity.sensitivity_findings(plan, data)
             lines += sensitivity.report_lines(plan, tables["sensitivity"])
+        tables["tranche2_summary"] = sensitivity.summary_table(
+            plan, registered, claims2, tables.get("sensitivity"))
+        glance = sensitivity.summary_lines(tables["tranche2_summary"])
     if plan.data.get("claims") and "tranche2" in plan.data:
         table = reanalysis.reanalysis_table(plan)
         judged = reanalysis.verdicts(plan, table, data) if not table.empty else pd.DataFrame()
         tables["reanalysis"], tables["reanalysis_verdicts"] = table, judged
         lines += reanalysis.report_lines(table, judged)
         lines += stop_rule_lines(plan)
-    return lines, tables
+    return lines + glance, tables
 
 
 def _report_cell(mean: float, low: float, high: float, n, steps: bool = False) -> str:

@@ -338,8 +338,86 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def turned_by(table: pd.DataFrame | None, claim: int) -> str:
+    """Arm C's answer for a claim (``table``: :func:`sensitivity_findings`): the add-one groups
+    that give the second column's outcome; "none" once examined with every add-one run in and
+    no single group doing it; "add-one runs not finished"; "-" while it is not examined."""
+    if table is None or table.empty or claim not in set(table["claim"]):
+        return "-"
+    rows = table[table["claim"] == claim]
+    if not rows["examined"].astype(bool).any():
+        return "-"
+    named = list(rows.loc[rows["turns"].astype(bool), "group"])
+    if named:
+        return ", ".join(named)
+    return "add-one runs not finished" if (rows["verdict"] == "insufficient data").any() \
+        else "none"
+
+
+def reading(base: str, other: str, turned: str = "-") -> str:
+    """One line a reader takes away from a claim's verdicts under the two presets (``base``:
+    paper_text on all its seeds, ``other``: lineage) and arm C's answer."""
+    if base == "reproduced" and other == "reproduced":
+        return "reproduced under both presets"
+    if other == "reproduced" and base == "not reproduced":
+        if turned == "none":
+            why = "no single field group turns it"
+        elif turned in ("-", "add-one runs not finished"):
+            why = "arm C's add-one runs name the field group"
+        else:
+            why = f"the field group that turns it is {turned}"
+        return f"reproduced only under the authors' settings: {why}"
+    if base == "not reproduced" and other == "not reproduced":
+        return "not reproduced under either preset"
+    if base == "reproduced" and other == "not reproduced":
+        return "reproduced only under paper_text"
+    return f"open: paper_text {base}, lineage {other}"
+
+
+def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
+                  table: pd.DataFrame | None) -> pd.DataFrame:
+    """One row per claim: tranche 1's registered verdict, the revised verdict on every
+    tranche-2 column, arm C's answer and the reading (:func:`reading`), the table a reader
+    takes away (``tranche2_summary.csv``, findings.md's "at a glance")."""
+    if registered is None or registered.empty:
+        return pd.DataFrame()
+    names = [c["name"] for c in columns(plan)]
+    base, other = (design(plan).get("compare") or [None, None])[:2]
+    rows = []
+    for _, c in registered.iterrows():
+        cid = int(c["claim"])
+        row = {"claim": cid, "task": c["task"], "tranche 1 (registered)": c["verdict"]}
+        got = revised[revised["claim"] == cid] if revised is not None and not revised.empty \
+            else pd.DataFrame(columns=["column", "verdict"])
+        by_col = dict(zip(got["column"], got["verdict"]))
+        for n in names:
+            row[n] = by_col.get(n, "-")
+        row["arm C: turned by"] = turned_by(table, cid)
+        row["reading"] = reading(by_col.get(base, "-"), by_col.get(other, "-"),
+                                 row["arm C: turned by"])
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def summary_lines(summary: pd.DataFrame) -> list[str]:
+    """findings.md's closing table: every verdict column, arm C and the reading per claim."""
+    if summary is None or summary.empty:
+        return []
+    cols = [c for c in summary.columns if c != "claim"]
+    lines = ["", "## At a glance: what to take away", "",
+             "Per claim: tranche 1's registered verdict, the revised rule's verdict on each "
+             "tranche-2 column, the field group arm C names where the presets disagree, and a "
+             "one-line reading (reproduced under both presets; reproduced only under the "
+             "authors' settings, with the field group; not reproduced under either; or open "
+             "while a column lacks seeds or its seeds cannot tell).", "",
+             "| claim | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for _, r in summary.iterrows():
+        lines.append(f"| {r['claim']} | " + " | ".join(str(r[c]) for c in cols) + " |")
+    return lines
+
+
 register_gate("turns", turn_state, turn_prerequisite, forget_file_state)
 
 __all__ = ["design", "claim_spaces", "missing_runs", "forget_file_state", "examined", "turns",
-           "turn_state", "turn_prerequisite",
-           "sensitivity_findings", "report_lines"]
+           "turn_state", "turn_prerequisite", "sensitivity_findings", "report_lines",
+           "turned_by", "reading", "summary_table", "summary_lines"]
