@@ -113,7 +113,8 @@ def test_a_two_node_cluster_without_a_shared_disk_survives_a_node_kill(tmp_path)
         start = time.time()
         while True:
             assert driver.poll() is None, out.read_text()[-3000:]
-            assert time.time() - start < 400, out.read_text()[-3000:]
+            # 900 s: on a loaded 2-core host Ray took 6 min to start the item
+            assert time.time() - start < 900, out.read_text()[-3000:]
             if (run_dir / "metrics.csv").exists() and \
                     10 <= len(pd.read_csv(run_dir / "metrics.csv")) < 100:
                 break
