@@ -67,6 +67,13 @@ def test_a_sensitivity_phase_builds_the_mixed_task(tmp_path):
     assert env.physics.data.qpos[:7] == pytest.approx(lineage.physics.data.qpos[:7], abs=1e-12)
 
 
+# three phase tables alike: tranche 1's, the other column's and arm C's add-one phase
+PHASE = """tasks = ["toy_early_end"]
+action_spaces = ["ee_low", "vices"]
+steps = 200
+profile = "paper"
+task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
+"""
 TOY = """
 name = "toy arm C"
 runs_dir = "runs"
@@ -83,25 +90,7 @@ norm_reward = false
 [estimates]
 samples_per_second = { toy_early_end = 3000 }
 startup_seconds = 2
-[phase1]
-tasks = ["toy_early_end"]
-action_spaces = ["ee_low", "vices"]
-steps = 200
-profile = "paper"
-task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
-[other]
-tasks = ["toy_early_end"]
-action_spaces = ["ee_low", "vices"]
-steps = 200
-profile = "paper"
-task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
-[sens_a]
-tasks = ["toy_early_end"]
-action_spaces = ["ee_low", "vices"]
-steps = 200
-profile = "paper"
-task_options = { toy_early_end = { p_early = 0.0, horizon = 20 } }
-[transfer]
+{phases}[transfer]
 robots = ["panda"]
 episodes = 2
 phases = ["phase1", "other", "sens_a"]
@@ -149,7 +138,7 @@ phases = ["sens_a"]
 tasks = ["toy_early_end"]
 seeds = [0]
 gate = { turns = [1, 2] }
-"""
+""".replace("{phases}", "".join(f"[{p}]\n{PHASE}" for p in ("phase1", "other", "sens_a")))
 
 
 def _settle(plan, phase, space, successes):
