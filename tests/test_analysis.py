@@ -85,6 +85,25 @@ def test_transfer_table_range_over_seeds():
     assert t.loc["panda", "n_seeds"] == 2 and t.loc["panda", "episodes"] == 4
 
 
+def test_transfer_kept_is_the_median_ratio_per_family_and_seed_set():
+    def cell(space, task, panda, sawyer):
+        return [{"task": task, "action_space": space, "robot": "panda", "mean": panda},
+                {"task": task, "action_space": space, "robot": "sawyer", "mean": sawyer}]
+    rows = [*cell("vices", "door", 1.0, 0.9), *cell("ee_high", "door", 0.8, 0.4),
+            *cell("ee_medium", "door", 0.5, 0.5), *cell("joint_torque", "door", 0.0, 0.1),
+            *cell("joint_position", "door", 1.0, 0.25)]
+    t1 = pd.DataFrame(rows).assign(seed_set="a")
+    t2 = pd.DataFrame(cell("vices", "wiping", 0.5, 0.25)).assign(seed_set="b")
+    kept = analysis.transfer_kept(pd.concat([t1, t2]), by=("seed_set",))
+    got = {(r.family, r.seed_set): (r.kept, r.cells, r.no_ratio) for r in kept.itertuples()}
+    # end-effector in a: ratios 0.9, 0.5, 1.0 -> median 0.9; joint: 0.25 (torque has no ratio)
+    assert got == {("end-effector", "a"): (0.9, 3, 0), ("joint", "a"): (0.25, 1, 1),
+                   ("end-effector", "b"): (0.5, 1, 0)}
+    assert analysis.transfer_kept(pd.DataFrame()).empty
+    # a cell on one arm only has no ratio and no row
+    assert analysis.transfer_kept(t1[t1.robot == "panda"]).empty
+
+
 def test_energy_phase_table_relative_change():
     # energy 100 -> 80 (seed 0) and 200 -> 160 (seed 1): -20 % each; seed 2 only in phase 1
     ev = _evals({("phase1", "panda", 0): [1.0], ("phase1", "panda", 1): [1.0],

@@ -249,6 +249,12 @@ def test_the_reading_of_a_claim_under_both_presets():
     assert reading("not reproduced", "not reproduced") == "not reproduced under either preset"
     assert reading("inconclusive", "insufficient data") == \
         "open: paper_text inconclusive, lineage insufficient data"
+    # insufficient data comes before fails in the registered rule; the line says when a
+    # condition already fails (the claim cannot read reproduced in that column)
+    assert reading("insufficient data", "insufficient data", base_fails=True) == \
+        "open: paper_text insufficient data (a condition already fails), lineage insufficient data"
+    assert reading("inconclusive", "insufficient data", base_fails=True) == \
+        "open: paper_text inconclusive, lineage insufficient data"
 
 
 def test_a_claim_turns_on_its_verdict_or_on_one_condition():

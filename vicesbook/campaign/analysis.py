@@ -37,6 +37,7 @@ from vicesbook.paths import campaign_dir
 SPACES = ("joint_torque", "joint_velocity", "joint_position", "joint_impedance",
           "ee_low", "ee_medium", "ee_high", "vices")  # the paper's order; labels of every plot
 TASKS = ("path_following", "door", "wiping")
+EE_SPACES = ("ee_low", "ee_medium", "ee_high", "vices")  # the end-effector family of SPACES
 # Success levels of the steps-to-threshold tables: door 0.9 and wiping 0.5 are the plan's claims
 # 4 and 7 (data/campaign/plan.toml); path following: 0.95 of the via-points, claim 1's level.
 THRESHOLDS = {"path_following": 0.95, "door": 0.9, "wiping": 0.5}
@@ -309,6 +310,29 @@ def transfer_table(evaluations: pd.DataFrame, value: str = "success",
         mean=(value, "mean"), low=(value, "min"), high=(value, "max"),
         n_seeds=("train_seed", "nunique"), episodes=("episodes", "sum")).reset_index()
     return agg
+
+
+def transfer_kept(transfer: pd.DataFrame, by: tuple[str, ...] = ()) -> pd.DataFrame:
+    """Per action-space family (``end-effector``: :data:`EE_SPACES`, ``joint``) and ``by``
+    (e.g. ``("seed_set",)`` on a :func:`by_seed_set` stack of :func:`transfer_table`): the
+    median over cells (task, action space) of the Sawyer's mean success over the Panda's
+    (``kept``), the cells it is over, and ``no_ratio``: cells whose Panda success is 0 (no
+    ratio; left out of the median, counted here). A cell needs both arms."""
+    cols = ["family", *by, "kept", "cells", "no_ratio"]
+    if transfer.empty:
+        return pd.DataFrame(columns=cols)
+    two = transfer[transfer["robot"].isin(["panda", "sawyer"])]
+    wide = two.pivot_table(index=[*by, "task", "action_space"], columns="robot",
+                           values="mean").reset_index()
+    if not {"panda", "sawyer"} <= set(wide.columns):
+        return pd.DataFrame(columns=cols)
+    wide = wide.dropna(subset=["panda", "sawyer"])
+    wide["family"] = np.where(wide["action_space"].isin(EE_SPACES), "end-effector", "joint")
+    wide["no_ratio"] = wide["panda"] == 0
+    wide["kept"] = (wide["sawyer"] / wide["panda"].where(~wide["no_ratio"]))
+    out = wide.groupby(["family", *by], sort=False).agg(
+        kept=("kept", "median"), cells=("kept", "count"), no_ratio=("no_ratio", "sum"))
+    return out.reset_index()[cols]
 
 
 def energy_phase_table(evaluations: pd.DataFrame, task: str = "path_following",

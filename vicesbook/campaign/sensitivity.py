@@ -354,9 +354,13 @@ def turned_by(table: pd.DataFrame | None, claim: int) -> str:
         else "none"
 
 
-def reading(base: str, other: str, turned: str = "-") -> str:
+def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
+            other_fails: bool = False) -> str:
     """One line a reader takes away from a claim's verdicts under the two presets (``base``:
-    paper_text on all its seeds, ``other``: lineage) and arm C's answer."""
+    paper_text on all its seeds, ``other``: lineage) and arm C's answer. ``*_fails``: that
+    column has a condition that fails; the registered rule reads "insufficient data" before
+    "fails" (a space with too few seeds), and the line says that such a claim cannot read
+    reproduced in that column whatever the missing seeds show."""
     if base == "reproduced" and other == "reproduced":
         return "reproduced under both presets"
     if other == "reproduced" and base == "not reproduced":
@@ -371,7 +375,11 @@ def reading(base: str, other: str, turned: str = "-") -> str:
         return "not reproduced under either preset"
     if base == "reproduced" and other == "not reproduced":
         return "reproduced only under paper_text"
-    return f"open: paper_text {base}, lineage {other}"
+    def open_part(name, verdict, fails):
+        return f"{name} {verdict}" + (" (a condition already fails)" if fails and
+                                       verdict == "insufficient data" else "")
+    return (f"open: {open_part('paper_text', base, base_fails)}, "
+            f"{open_part('lineage', other, other_fails)}")
 
 
 def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
@@ -390,11 +398,14 @@ def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
         got = revised[revised["claim"] == cid] if revised is not None and not revised.empty \
             else pd.DataFrame(columns=["column", "verdict"])
         by_col = dict(zip(got["column"], got["verdict"]))
+        fails = {col: "fails" in str(cond).split()
+                 for col, cond in zip(got["column"], got.get("conditions", [""] * len(got)))}
         for n in names:
             row[n] = by_col.get(n, "-")
         row["arm C: turned by"] = turned_by(table, cid)
         row["reading"] = reading(by_col.get(base, "-"), by_col.get(other, "-"),
-                                 row["arm C: turned by"])
+                                 row["arm C: turned by"], fails.get(base, False),
+                                 fails.get(other, False))
         rows.append(row)
     return pd.DataFrame(rows)
 
