@@ -126,13 +126,13 @@ def test_no_data_gives_insufficient_data_for_every_claim(tmp_path):
                                    ("lineage_phase2", "path_following"),
                                    *[(f"sens_door_{g}", "door") for g in (
                                        "start", "reward", "force", "arm_contact",
-                                       "limit_margin")],
+                                       "limit_margin", "horizon")],
                                    *[(f"sens_path_{g}", "path_following") for g in (
                                        "reward", "horizon", "hit_check")],
                                    ("lineage_phase1", "wiping")]
     # arm C waits for the two presets' verdicts
     sens = status[status["phase"].str.startswith("sens_") & (status["kind"] == "train")]
-    assert set(sens["state"]) == {"blocked"} and len(sens) == 8 * 8 * 3
+    assert set(sens["state"]) == {"blocked"} and len(sens) == 9 * 8 * 3
     assert sens["note"].str.contains("waits until 'paper_text, all seeds 0-4' and 'lineage, "
                                      "seeds 0-4' are settled").all()
     # door: tranche 1's 3 seeds and tranche 2's seeds 3-4 (paper_text)

@@ -127,7 +127,7 @@ def test_lineage_door_starts_on_handle_and_turning_with_the_door_meets_the_limit
     assert q[6] == pytest.approx(-2.8973 + (2.8973 - 2.28768505), abs=1e-9)
     # the cage still holds the handle: holding the tool's orientation opens the door
     ts, steps, _, _ = _run(env, _hold_orientation_door)
-    assert steps == 200 and env.task.meters.success > 0.95
+    assert steps == 1024 and env.task.meters.success > 0.95  # held for the 51.2 s
     assert env.task.meters.joint_limit_hits == 0 and env.task.meters.collisions == 0
     # turning the gripper with the leaf (the paper_text reference) runs joint 7 into its limit
     # after ~0.5 rad: the episode ends with the collision penalty instead of every other term,
@@ -206,7 +206,7 @@ def test_lineage_door_reward_terms_follow_the_authors_formulas(policy):
             assert terms["velocity"] == pytest.approx(-10.0 * theta_dot)
         assert ts.reward == pytest.approx(sum(terms.values()))
     if policy is _hold_orientation_door:
-        assert steps == 200
+        assert steps == 1024  # the authors' horizon
         assert task.meters.success > 0.9
     else:  # pulling against the stop: the wrist reads more than the 40 N threshold
         assert seen_force and task.meters.success < 0.05
@@ -327,6 +327,42 @@ def test_settings_are_recorded_in_the_run_config(tmp_path):
     table = evaluate(tmp_path / "checkpoint.pt", episodes=1,
                      task_options={"settings": cfg["task_settings"]})
     assert len(table) == 1
+
+
+@pytest.mark.parametrize("task,paper_text_steps", [("door", 200), ("wiping", 300),
+                                                    ("path_following", 200)])
+def test_each_preset_sets_its_horizon(task, paper_text_steps):
+    """paper_text keeps the project's horizons (10 s, 15 s, 10 s); lineage takes the authors'
+    run arguments' ``horizon`` (1024 steps, 51.2 s) on every task; an explicit time_limit
+    still wins."""
+    options = {"observation": "lowdim"} if task == "wiping" else {}
+    for settings, steps in (("paper_text", paper_text_steps), ("lineage", 1024)):
+        env = make(task, "panda", "vices", seed=0, settings=settings, **options)
+        assert env.task.time_limit == pytest.approx(steps * 0.05)
+        env.close()
+    env = make(task, "panda", "vices", seed=0, settings="lineage", time_limit=2.0, **options)
+    ts, n = env.reset(), 0
+    while not ts.last():
+        ts, n = env.step(np.zeros(env.action_spec().shape)), n + 1
+    assert n == 40
+    env.close()
+
+
+def test_a_settings_field_added_after_a_run_was_recorded_counts_as_its_default(tmp_path):
+    """A config recorded before a field existed (here the door's horizon_steps) reads as the
+    field's default: the behaviour the code had then."""
+    import json
+
+    from vicesbook.experiments.train import check_settings_unchanged
+    for preset in ("paper_text", "lineage"):
+        old = PRESETS["door"][preset].to_dict()
+        del old["horizon_steps"]
+        (tmp_path / "config.json").write_text(json.dumps({"task_settings": old}))
+        if preset == "paper_text":  # 200 steps then and now
+            check_settings_unchanged(tmp_path, "door", {"settings": preset}, "resume")
+        else:
+            with pytest.raises(ValueError, match="horizon_steps was 200, now 1024"):
+                check_settings_unchanged(tmp_path, "door", {"settings": preset}, "resume")
 
 
 def test_an_arm_contact_ends_the_lineage_door_but_not_the_paper_text_one():

@@ -117,7 +117,8 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
             for image policies (a ``lowdim`` ablation policy sees the stain directly).
         table_drop, table_friction: the one table every trial runs on.
         success_fraction: a trial succeeds when more than this fraction is wiped.
-        time_limit: episode length, s (default the task's 15 s; shorter for quick tests).
+        time_limit: episode length, s (default the run's settings' horizon: paper_text
+            15 s, lineage 51.2 s; shorter for quick tests).
         stop_window: s; the safety stop reads the contact force averaged over this window
             (default the arm's ``RealProxySpec.safety_stop_window``: one 2 ms sample).
 

@@ -99,14 +99,18 @@ def check_settings_unchanged(run_dir: str | Path, task: str, options: dict, what
     """Refuse to ``what`` (resume, branch from, evaluate) a run whose task settings, resolved
     today from its options (a preset name, a mixed or full dict), differ from the fields its
     ``config.json`` recorded (``task_settings``): a preset edited since the run was trained
-    would otherwise change its task silently. Runs recorded before task settings existed, and
+    would otherwise change its task silently. A field added since the run was recorded counts
+    as its default (a new field's default is the behaviour the code had before it: e.g. the
+    door's ``horizon_steps`` 200, its 10 s). Runs recorded before task settings existed, and
     tasks without settings, pass."""
     recorded = (read_json(Path(run_dir) / "config.json") or {}).get("task_settings")
     if not recorded or task not in SETTINGS_CLASSES:
         return
+    defaults = SETTINGS_CLASSES[task]().to_dict()
+    recorded = {**defaults, **recorded}
     now = resolve_settings(task, options.get("settings")).to_dict()
     changed = [f"{k} was {recorded[k]!r}, now {now[k]!r}" for k in now
-               if k != "name" and k in recorded and recorded[k] != now[k]]
+               if k != "name" and recorded[k] != now[k]]
     if changed:
         raise ValueError(f"cannot {what} {run_dir}: its task settings "
                          f"({recorded.get('name', '?')}) changed since it was trained: "

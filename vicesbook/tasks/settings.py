@@ -122,6 +122,10 @@ class DoorSettings(_Settings):
     ``arm_collision_penalty``). ``hinge_friction`` (N m) and ``hinge_damping`` (N m s/rad):
     2.5 and 1.0 in both presets (their run arguments have ``change_door_friction`` false, so
     the door's own MJCF values applied, which the code we read does not give).
+    ``horizon_steps``: 200 (paper_text: 10 s, :data:`vicesbook.tasks.door.TIME_LIMIT`) / 1024
+    (lineage: their run arguments' ``horizon``, which their ``PandaDoor`` takes as its
+    ``horizon``, as path following and wiping do; added at the fourth registration of
+    ``plan.toml``, before any lineage door run).
     """
 
     start: str = "home"
@@ -134,6 +138,7 @@ class DoorSettings(_Settings):
     arm_contact_penalty: float = 1.0
     hinge_friction: float = 2.5
     hinge_damping: float = 1.0
+    horizon_steps: int = 200
 
     _choices = {"unsafe_success": UNSAFE_SUCCESS, "start": DOOR_STARTS, "reward": DOOR_REWARDS,
                 "force_penalty": DOOR_FORCE_PENALTIES, "arm_contact": ARM_CONTACT}
@@ -188,6 +193,9 @@ class WipingSettings(_Settings):
     ``excess_force_penalty_mul``). ``unsafe_penalty``: 10 / 50 (their
     ``arm_collision_penalty`` in ``WipeForceEnv``), ending the episode in both presets;
     ``unsafe_replaces``: False / True (their -50 replaces the step's other terms).
+    ``horizon_steps``: 300 (paper_text: 15 s, :data:`vicesbook.tasks.wiping.TIME_LIMIT`) / 1024
+    (lineage: their run arguments' ``horizon``, in the dump of a ``WipeForce`` run; added at
+    the fourth registration of ``plan.toml``, before any lineage wiping run).
     """
 
     wipe_rule: str = "force_window"
@@ -203,6 +211,7 @@ class WipingSettings(_Settings):
     force_weight: float = 0.01
     unsafe_penalty: float = 10.0
     unsafe_replaces: bool = False
+    horizon_steps: int = 300
 
     _choices = {"unsafe_success": UNSAFE_SUCCESS, "wipe_rule": WIPE_RULES,
                 "force_penalty": WIPE_FORCE_PENALTIES}
@@ -217,7 +226,8 @@ PRESETS: dict[str, dict[str, _Settings]] = {
         "lineage": DoorSettings(name="lineage", unsafe_success="zero", joint_limit_margin=0.1,
                                 start="on_handle", reward="lineage",
                                 force_penalty="wrist_over_threshold", force_weight=0.01,
-                                arm_contact="terminate", arm_contact_penalty=20.0),
+                                arm_contact="terminate", arm_contact_penalty=20.0,
+                                horizon_steps=1024),
     },
     "path_following": {
         "paper_text": PathSettings(name="paper_text"),
@@ -233,7 +243,8 @@ PRESETS: dict[str, dict[str, _Settings]] = {
                                   wipe_reward=20.0, completion_bonus=50.0,
                                   contact_reward=0.001, pressing_reward=0.5,
                                   force_penalty="over_max", force_weight=0.01,
-                                  unsafe_penalty=50.0, unsafe_replaces=True),
+                                  unsafe_penalty=50.0, unsafe_replaces=True,
+                                  horizon_steps=1024),
     },
 }
 DEFAULT_SETTINGS = "paper_text"
