@@ -254,8 +254,8 @@ def test_lineage_wiping_wipes_by_proximity_and_pays_for_pressing():
     assert wiped == 1.0
     assert sum(t["wipe"] for t in terms) == 20.0 * wiping.N_ELEMENTS
     assert terms[-1]["complete"] == 50.0
-    # the pressing reward and the over-30 N penalty, on a harder press, against the pad's
-    # net force at each step's end
+    # the pressing reward (1-100 N) and the over-100 N penalty, on a harder press, against the
+    # pad's net force at each step's end
     env = make("wiping", "panda", "vices", seed=1, observation="lowdim", settings="lineage")
     task = env.task
     ts = env.reset()
@@ -265,10 +265,10 @@ def test_lineage_wiping_wipes_by_proximity_and_pays_for_pressing():
         t, f = task.last_reward_terms, task.pad_force_now()
         if t["unsafe"]:
             break
-        if f > 30.0:
+        if f > 100.0:
             assert t["force"] == pytest.approx(-0.01 * f) and t["pressing"] == 0.0
             kinds.add("over")
-        elif f > 5.0:
+        elif f > 1.0:
             assert t["pressing"] == pytest.approx(0.5 + 0.01 * f) and t["force"] == 0.0
             kinds.add("pressing")
         else:
@@ -279,7 +279,7 @@ def test_lineage_wiping_wipes_by_proximity_and_pays_for_pressing():
 
 def test_lineage_wiping_collision_replaces_the_reward_and_zeroes_success():
     # drive the arm down through the table: an arm link touches it, the episode ends with
-    # -50 in place of every other term, and (unsafe_success = zero) scores nothing
+    # -20 in place of every other term, and (unsafe_success = zero) scores nothing
     def dive(env):
         space = env.task.controller.space
         values = {"delta_pos": np.array([0.0, 0.0, -0.05]),
@@ -292,7 +292,7 @@ def test_lineage_wiping_collision_replaces_the_reward_and_zeroes_success():
     ts, steps, rewards, terms = _run(env, dive)
     assert ts.last() and steps < 300
     assert env.task.unsafe_stop_now()
-    assert rewards[-1] == -50.0 and terms[-1]["unsafe"] == -50.0
+    assert rewards[-1] == -20.0 and terms[-1]["unsafe"] == -20.0
     assert env.task.meters.success == 0.0
     env.close()
 

@@ -115,11 +115,15 @@ class DoorSettings(_Settings):
     the end of the control step, as the authors' force-torque sensor read once per policy
     step: ``force_weight`` (0.01, their ``excess_force_penalty_mul``) x |F| if |F| >
     ``force_threshold``, plus 10 x that factor x |tau| if |tau| > a tenth of the threshold, in
-    N m). ``force_threshold``: 40 N, the paper's payload (their door config's value is not in
-    the code we read).
+    N m). ``force_threshold``: 40 N, the paper's payload. Their training script passes its
+    run arguments' ``pressure_threshold_max`` (default 100 N, torque threshold 10 N m) to
+    ``PandaDoor``, which sets the threshold from its ``Door_task_config.hjson``; whether the
+    argument overrides that file is not in the code we read (``replace(force_threshold=100.0)``
+    gives the other reading).
     ``arm_contact``: ``penalty`` (paper_text: -``arm_contact_penalty`` = 1 per step an arm link
-    touches the door) or ``terminate`` (lineage: the episode ends, penalty 20, their
-    ``arm_collision_penalty``). ``hinge_friction`` (N m) and ``hinge_damping`` (N m s/rad):
+    touches the door) or ``terminate`` (lineage: the episode ends, penalty 20, their run
+    arguments' ``arm_collision_penalty``; ``PandaDoor`` reads it from its task config, whose
+    value is not in the code we read). ``hinge_friction`` (N m) and ``hinge_damping`` (N m s/rad):
     2.5 and 1.0 in both presets (their run arguments have ``change_door_friction`` false, so
     the door's own MJCF values applied, which the code we read does not give).
     ``horizon_steps``: 200 (paper_text: 10 s, :data:`vicesbook.tasks.door.TIME_LIMIT`) / 1024
@@ -185,14 +189,25 @@ class WipingSettings(_Settings):
     (``wipe_contact_reward`` + 0.5)). ``contact_reward``: 0.01 x the fraction of substeps in
     contact (paper_text) / 0.001 per step with any pad contact (lineage).
     ``pressing_reward`` (lineage only, 0 in paper_text): ``pressing_reward`` (0.5, their
-    ``wipe_contact_reward``) + 0.01 |F| per step while ``touch_threshold`` (5 N) < |F| <=
-    ``pressure_max`` (30 N, their ``pressure_threshold_max``); |F| is the pad's net contact
-    force at the step's end. ``force_penalty``: ``task_option`` (paper_text: the task's own
-    ``force_penalty`` / ``force_weight`` options, as tranche 1 ran them) or ``over_max``
-    (lineage: ``force_weight`` 0.01 x |F| per step when |F| > ``pressure_max``, their
-    ``excess_force_penalty_mul``). ``unsafe_penalty``: 10 / 50 (their
-    ``arm_collision_penalty`` in ``WipeForceEnv``), ending the episode in both presets;
-    ``unsafe_replaces``: False / True (their -50 replaces the step's other terms).
+    ``wipe_contact_reward``) + 0.01 |F| per step while ``touch_threshold`` (lineage 1 N) < |F|
+    <= ``pressure_max`` (lineage 100 N, their ``pressure_threshold_max``); |F| is the pad's
+    net contact force at the step's end. ``force_penalty``: ``task_option`` (paper_text: the
+    task's own ``force_penalty`` / ``force_weight`` options, as tranche 1 ran them) or
+    ``over_max`` (lineage: ``force_weight`` 0.01 x |F| per step when |F| > ``pressure_max``,
+    their ``excess_force_penalty_mul``). ``unsafe_penalty``: 10 / 20 (their
+    ``arm_collision_penalty``), ending the episode in both presets; ``unsafe_replaces``:
+    False / True (their penalty replaces the step's other terms).
+    Where the lineage values come from: their training script builds ``WipeForceEnv`` with
+    ``touch_threshold``, ``pressure_threshold_max``, ``arm_collision_penalty``,
+    ``wipe_contact_reward``, ``unit_wiped_reward`` and ``excess_force_penalty_mul`` from its run
+    arguments (id 3296930972, ``createEnvironments``), whose defaults (``default.json``, applied
+    before any per-task config: id 2752113447, ``load_defaults``) are the dump in id 3407635281:
+    1, 100, -20, 0.5, 20, 0.01. ``WipeForceEnv``'s own constructor defaults (5, 30, -50, 0.01),
+    which the script always overrides, were this preset's first values, and paid the 0.5
+    pressing reward of the run arguments beside them; the fourth registration of ``plan.toml``
+    (before any lineage wiping run) made them the run arguments' values throughout. Not
+    modelled: their extra 10 x ``wipe_contact_reward`` per step with more than 50 MuJoCo
+    contacts (a count of their tool's and sensors' geoms, which ours does not have).
     ``horizon_steps``: 300 (paper_text: 15 s, :data:`vicesbook.tasks.wiping.TIME_LIMIT`) / 1024
     (lineage: their run arguments' ``horizon``, in the dump of a ``WipeForce`` run; added at
     the fourth registration of ``plan.toml``, before any lineage wiping run).
@@ -242,8 +257,9 @@ PRESETS: dict[str, dict[str, _Settings]] = {
                                   joint_limit_margin=0.1, wipe_rule="proximity",
                                   wipe_reward=20.0, completion_bonus=50.0,
                                   contact_reward=0.001, pressing_reward=0.5,
+                                  touch_threshold=1.0, pressure_max=100.0,
                                   force_penalty="over_max", force_weight=0.01,
-                                  unsafe_penalty=50.0, unsafe_replaces=True,
+                                  unsafe_penalty=20.0, unsafe_replaces=True,
                                   horizon_steps=1024),
     },
 }
