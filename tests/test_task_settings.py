@@ -185,12 +185,13 @@ def test_lineage_door_reward_terms_follow_the_authors_formulas(policy):
     ts = env.reset()
     seen_force = False
     steps = 0
+    handle_terms = []
     while not ts.last():
         ts = env.step(policy(env))
         steps += 1
         terms = task.last_reward_terms
         theta, theta_dot = task.door_angle(env.physics), float(task._hinge.qvel[0])
-        err = abs(theta - door.THETA_GOAL)
+        err = abs(theta - 1.04)  # the authors' hinge_goal
         if terms["unsafe"]:  # an arm contact or a joint limit: -20 instead of every term
             assert terms["unsafe"] == -20.0 and ts.reward == -20.0 and ts.last()
             break
@@ -202,11 +203,19 @@ def test_lineage_door_reward_terms_follow_the_authors_formulas(policy):
             assert terms["goal"] == 500.0 and terms["shaped"] == 0.0
         else:
             assert terms["goal"] == 0.0
-            assert terms["shaped"] == pytest.approx(30.0 * (door.THETA_GOAL - err))
+            assert terms["shaped"] == pytest.approx(30.0 * (1.04 - err))
             assert terms["velocity"] == pytest.approx(-10.0 * theta_dot)
+        # the handle term: +1 with the tool centre at the handle (5 cm in x-y, 2 cm in z)
+        tcp = task.controller.read_state().ee_pos_world
+        handle = door.handle_position(task.hinge_pos, theta)
+        d = np.linalg.norm(tcp[:2] - handle[:2])
+        near = d < 0.05 and abs(tcp[2] - handle[2]) < 0.02
+        assert terms["handle"] == pytest.approx(1.0 if near else 0.5 * (1 - np.tanh(3 * d)))
+        handle_terms.append(terms["handle"])
         assert ts.reward == pytest.approx(sum(terms.values()))
     if policy is _hold_orientation_door:
         assert steps == 1024  # the authors' horizon
+        assert min(handle_terms) == 1.0  # the cage stays at the handle all the way
         assert task.meters.success > 0.9
     else:  # pulling against the stop: the wrist reads more than the 40 N threshold
         assert seen_force and task.meters.success < 0.05

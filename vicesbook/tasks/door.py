@@ -87,6 +87,13 @@ LINEAGE_GOAL_TOLERANCE = 0.05  # rad
 LINEAGE_GOAL_SPEED = 0.1  # rad/s
 LINEAGE_SHAPED_WEIGHT = 30.0  # per rad
 LINEAGE_VELOCITY_WEIGHT = 10.0  # per rad/s
+LINEAGE_GOAL = 1.04  # rad, their hinge_goal (the paper's 60 deg, 1.047 rad, scores success)
+# their handle term (run argument handle_reward true): +1 while the grip site is within
+# dist_threshold (5 cm) of the handle in x-y and 2 cm in z, else 0.5 (1 - tanh(3 d_xy))
+LINEAGE_HANDLE_REWARD = 1.0
+LINEAGE_HANDLE_SHAPED = 0.5
+LINEAGE_HANDLE_XY = 0.05  # m
+LINEAGE_HANDLE_Z = 0.02  # m
 
 
 ON_HANDLE_ROBOTS = ("panda",)  # the authors start only their PandaDoor on the handle
@@ -231,7 +238,7 @@ class DoorOpening(ControlledTask):
         self._theta_prev = theta
         st = self.settings
         if st.reward == "lineage":
-            self._terms = self._lineage_terms(physics, theta, err)
+            self._terms = self._lineage_terms(physics, theta)
             return
         terms = {
             "progress": PROGRESS_WEIGHT * (err_prev - err) / THETA_GOAL,
@@ -260,22 +267,35 @@ class DoorOpening(ControlledTask):
             penalty += 10.0 * st.force_weight * torque
         return penalty
 
-    def _lineage_terms(self, physics, theta: float, err: float) -> dict[str, float]:
+    def _lineage_terms(self, physics, theta: float) -> dict[str, float]:
         """The authors' PandaDoor reward (see DoorSettings): an arm contact or a joint limit
         gives the collision penalty instead of every other term."""
         st = self.settings
         theta_dot = float(self._hinge.qvel[0])
-        terms = {"goal": 0.0, "shaped": 0.0, "velocity": 0.0, "force": 0.0, "unsafe": 0.0}
+        terms = {"goal": 0.0, "shaped": 0.0, "velocity": 0.0, "force": 0.0, "handle": 0.0,
+                 "unsafe": 0.0}
         if self._collision_now or self._joint_limit_now:
             terms["unsafe"] = -st.arm_contact_penalty
             return terms
+        terms["handle"] = self.lineage_handle_term(theta)
         terms["force"] = -self.force_penalty_now()
+        err = abs(LINEAGE_GOAL - theta)  # their goal, 1.04 rad
         if err < LINEAGE_GOAL_TOLERANCE and abs(theta_dot) < LINEAGE_GOAL_SPEED:
             terms["goal"] = LINEAGE_GOAL_REWARD
         else:
-            terms["shaped"] = LINEAGE_SHAPED_WEIGHT * (THETA_GOAL - err)
+            terms["shaped"] = LINEAGE_SHAPED_WEIGHT * (LINEAGE_GOAL - err)
             terms["velocity"] = -LINEAGE_VELOCITY_WEIGHT * theta_dot
         return terms
+
+    def lineage_handle_term(self, theta: float) -> float:
+        """The authors' handle term: +1 with the tool centre point within 5 cm of the handle
+        axis in x-y and 2 cm of the cage height in z, else 0.5 (1 - tanh(3 d_xy))."""
+        tcp = self.controller.read_state().ee_pos_world
+        handle = handle_position(self.hinge_pos, theta)
+        d = float(np.linalg.norm(tcp[:2] - handle[:2]))
+        if d < LINEAGE_HANDLE_XY and abs(tcp[2] - handle[2]) < LINEAGE_HANDLE_Z:
+            return LINEAGE_HANDLE_REWARD
+        return LINEAGE_HANDLE_SHAPED * (1.0 - np.tanh(3.0 * d))
 
     def _should_terminate(self, physics) -> bool:
         return bool(self.terminate_on_collision and self._collision_now)

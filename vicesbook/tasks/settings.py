@@ -106,9 +106,13 @@ class DoorSettings(_Settings):
     the vertical bar, which it still cages. Other arms (transfer) start at home, as the
     authors' code starts only the Panda on the handle.
     ``reward``: ``paper_text`` (progress, a goal bonus of 1 per step, see the door module) or
-    ``lineage`` (the authors' terms: +500 per step within 0.05 rad of the goal and slower than
-    0.1 rad/s, else 30 (theta_goal - |theta_goal - theta|) - 10 theta_dot; an arm contact or a
-    joint limit gives ``arm_contact_penalty`` *instead of* the step's other terms).
+    ``lineage`` (the authors' terms: +500 per step within 0.05 rad of their 1.04 rad goal and
+    slower than 0.1 rad/s, else 30 (1.04 - |1.04 - theta|) - 10 theta_dot; their handle term,
+    +1 with the tool centre within 5 cm of the handle axis in x-y and 2 cm in z, else
+    0.5 (1 - tanh(3 d)); an arm contact or a joint limit gives ``arm_contact_penalty``
+    *instead of* the step's other terms. The 1.04 rad goal and the handle term, which their
+    run arguments switch on, were added at the fourth registration of ``plan.toml``, before
+    any lineage door run; success is scored against the paper's 60 deg in both presets).
     ``force_penalty``: ``excess_mean`` (paper_text: the time-averaged excess of the summed
     contact-force magnitudes over the 40 N payload, per payload, x ``force_weight`` 1.0);
     ``wrist_over_threshold`` (lineage: the wrist's net contact force |F| and torque |tau| at
