@@ -250,9 +250,10 @@ def test_the_reading_of_a_claim_under_both_presets():
     assert reading("inconclusive", "insufficient data") == \
         "open: paper_text inconclusive, lineage insufficient data"
     # insufficient data comes before fails in the registered rule; the line says when a
-    # condition already fails (the claim cannot read reproduced in that column)
-    assert reading("insufficient data", "insufficient data", base_fails=True) == \
-        "open: paper_text insufficient data (a condition already fails), lineage insufficient data"
+    # condition fails on the seeds in so far (with every seed in, it cannot read reproduced)
+    assert reading("insufficient data", "insufficient data", base_fails=True) == (
+        "open: paper_text insufficient data (a condition fails on the seeds in so far), "
+        "lineage insufficient data")
     assert reading("inconclusive", "insufficient data", base_fails=True) == \
         "open: paper_text inconclusive, lineage insufficient data"
 

@@ -359,8 +359,9 @@ def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
     """One line a reader takes away from a claim's verdicts under the two presets (``base``:
     paper_text on all its seeds, ``other``: lineage) and arm C's answer. ``*_fails``: that
     column has a condition that fails; the registered rule reads "insufficient data" before
-    "fails" (a space with too few seeds), and the line says that such a claim cannot read
-    reproduced in that column whatever the missing seeds show."""
+    "fails" (a space with too few seeds), and the line says so: once every seed of the
+    column is in, such a claim cannot read reproduced there (a best-seed condition, or one on
+    a space whose seeds all skipped phase 2, can still turn while seeds are missing)."""
     if base == "reproduced" and other == "reproduced":
         return "reproduced under both presets"
     if other == "reproduced" and base == "not reproduced":
@@ -376,7 +377,7 @@ def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
     if base == "reproduced" and other == "not reproduced":
         return "reproduced only under paper_text"
     def open_part(name, verdict, fails):
-        return f"{name} {verdict}" + (" (a condition already fails)" if fails and
+        return f"{name} {verdict}" + (" (a condition fails on the seeds in so far)" if fails and
                                        verdict == "insufficient data" else "")
     return (f"open: {open_part('paper_text', base, base_fails)}, "
             f"{open_part('lineage', other, other_fails)}")
