@@ -355,6 +355,9 @@ def test_each_preset_sets_its_horizon(task, paper_text_steps):
         ts, n = env.step(np.zeros(env.action_spec().shape)), n + 1
     assert n == 40
     env.close()
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="time_limit must be a finite episode length > 0 s"):
+            make(task, "panda", "vices", seed=0, time_limit=bad, **options)
 
 
 def test_a_settings_field_added_after_a_run_was_recorded_counts_as_its_default(tmp_path):

@@ -71,7 +71,9 @@ class ControlledTask(composer.Task):
             ``kinova3``, ``jaco``, ``xarm7``).
         action_space: one of the eight action-space names.
         tool: the tool to mount (``closed_gripper``, ``wiping_tool``) or None.
-        time_limit: episode length, s.
+        time_limit: episode length, s; None (each task's default) takes the settings'
+            ``horizon_steps`` x the 0.05 s control step (paper_text: path following and door
+            200 steps = 10 s, wiping 300 = 15 s; lineage 1024 = 51.2 s).
         terminate_on_joint_limit: end the episode (with the limit penalty) at a joint limit.
         action_space_options: options for the action space's config dataclass.
         profile: the controller profile, ``paper`` (default), ``vicesbook`` or a
@@ -92,7 +94,8 @@ class ControlledTask(composer.Task):
     # an arm-link contact ends the episode (wiping; the lineage door)
     terminate_on_collision = False
 
-    def __init__(self, robot: str, action_space: str, tool: str | None, time_limit: float,
+    def __init__(self, robot: str, action_space: str, tool: str | None,
+                 time_limit: float | None = None,
                  terminate_on_joint_limit: bool = True,
                  action_space_options: dict | None = None,
                  profile: str | ControllerProfile | None = None,
@@ -104,6 +107,16 @@ class ControlledTask(composer.Task):
         if self.settings is None:
             from vicesbook.tasks.settings import _Settings
             self.settings = _Settings(name="paper_text")
+        if time_limit is None:
+            horizon = getattr(self.settings, "horizon_steps", None)
+            if horizon is None:
+                raise ValueError(f"time_limit is None and the {self.settings.name} settings "
+                                 f"({type(self.settings).__name__}) have no horizon_steps; "
+                                 f"pass time_limit in s")
+            time_limit = horizon * CONTROL_TIMESTEP
+        if not (np.isfinite(time_limit) and time_limit > 0):
+            raise ValueError(f"time_limit must be a finite episode length > 0 s (None: the "
+                             f"settings' horizon), got {time_limit!r}")
         self.joint_limit_margin = float(self.settings.joint_limit_margin)
         self.start_noise = float(start_noise)
         self._arena = Arena()

@@ -61,7 +61,7 @@ from dm_control.composer.observation import observable
 from vicesbook.control.ik import solve_ik
 from vicesbook.control.interpolation import rotate_quat
 from vicesbook.control.operational import orientation_error
-from vicesbook.tasks.base import CONTROL_TIMESTEP, START_NOISE, ControlledTask, joint_observables
+from vicesbook.tasks.base import START_NOISE, ControlledTask, joint_observables
 from vicesbook.tasks.settings import resolve_settings
 
 THETA_GOAL = np.deg2rad(60.0)  # rad, paper
@@ -173,9 +173,6 @@ class DoorOpening(ControlledTask):
         self.joint_observations = joint_observations
         # settings: "paper_text" (default), "lineage" or a DoorSettings (vicesbook.tasks.settings)
         self.settings = resolve_settings("door", settings)
-        # time_limit (s) defaults to the settings' horizon (paper_text 200 steps = TIME_LIMIT)
-        if time_limit is None:
-            time_limit = self.settings.horizon_steps * CONTROL_TIMESTEP
         self.terminate_on_collision = self.settings.arm_contact == "terminate"
         super().__init__(robot, action_space, tool="closed_gripper", time_limit=time_limit,
                          terminate_on_joint_limit=True, action_space_options=action_space_options,

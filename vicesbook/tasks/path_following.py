@@ -109,10 +109,8 @@ class PathFollowing(ControlledTask):
         self.n_hit = 0
         self._terms: dict[str, float] = {}
         # settings: "paper_text" (default), "lineage" or a PathSettings (vicesbook.tasks.settings);
-        # time_limit (s) defaults to the settings' horizon (paper_text 200 steps = TIME_LIMIT)
+        # time_limit None: the settings' horizon (ControlledTask)
         self.settings = resolve_settings("path_following", settings)
-        if time_limit is None:
-            time_limit = self.settings.horizon_steps * CONTROL_TIMESTEP
         super().__init__(robot, action_space, tool=None, time_limit=time_limit,
                          terminate_on_joint_limit=False,
                          action_space_options=action_space_options, profile=profile,

@@ -81,7 +81,7 @@ from vicesbook.control.ik import solve_ik
 from vicesbook.control.operational import orientation_error
 from vicesbook.robots.tools import pad_solref
 from vicesbook.constants import PAYLOAD
-from vicesbook.tasks.base import CONTROL_TIMESTEP, START_NOISE, ControlledTask, joint_observables
+from vicesbook.tasks.base import START_NOISE, ControlledTask, joint_observables
 from vicesbook.tasks.meters import ContactForceMeter
 from vicesbook.tasks.wiping_camera import (IMAGE_PIPELINES, REAL_CAMERA_SHIFT, REAL_CAMERA_TURN,
                                            WipingCamera, _AgentImage)
@@ -195,9 +195,6 @@ class SurfaceWiping(WipingCamera, ControlledTask):
         # penalty's options (force_penalty None: "lineage"), which settings with their own
         # penalty form (lineage: over_max) do not take
         self.settings = resolve_settings("wiping", settings)
-        # time_limit (s) defaults to the settings' horizon (paper_text 300 steps = TIME_LIMIT)
-        if time_limit is None:
-            time_limit = self.settings.horizon_steps * CONTROL_TIMESTEP
         if self.settings.force_penalty != "task_option" and (force_penalty is not None
                                                               or force_weight is not None):
             raise ValueError(f"force_penalty / force_weight are the paper_text penalty's options; "
