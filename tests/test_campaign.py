@@ -903,3 +903,22 @@ def test_tables_read_older_runs_columns_under_today_s_names(tmp_path):
     ev = read_evaluation(both)
     assert list(ev.columns) == ["episode", "force_mean_all", "success"]
     assert ev["force_mean_all"].tolist() == [3.0, 4.0]
+
+
+def test_an_item_log_names_no_machine_folder(tmp_path):
+    """An item's log (committed under data/campaign/logs) records its command with ``python``
+    for the interpreter and the plan and root relative to their checkouts: the campaign runs its
+    code from a fixed worktree and writes into the main checkout's data/."""
+    import sys
+    import time
+
+    from vicesbook.campaign.execute import _run_subprocess
+    from vicesbook.experiments.provenance import _ROOT
+    plan = _ROOT / "data" / "campaign" / "plan.toml"
+    cmd = [sys.executable, "-c", "print('ran')", str(plan), "--root", str(tmp_path / "r")]
+    code, _ = _run_subprocess(cmd, str(tmp_path / "a.log"), time.time() + 60)
+    header = (tmp_path / "a.log").read_text().splitlines()[1]
+    assert code == 0
+    assert header.endswith(f"python -c print('ran') data/campaign/plan.toml --root {tmp_path}/r")
+    assert sys.executable not in header and str(_ROOT) not in header
+

@@ -436,6 +436,15 @@ def test_evaluate_warns_when_every_episode_starts_alike_and_records_portable_pat
     assert table["checkpoint"].iloc[0] == str(out / "checkpoint.pt")  # outside the repo: as given
     from vicesbook.experiments.provenance import _ROOT, portable_path
     assert portable_path(_ROOT / "data" / "x.pt") == "data/x.pt"
+    # the campaign's layout: code from a fixed worktree, results in another checkout's data/
+    other = tmp_path / "main"
+    (other / ".git").mkdir(parents=True)
+    (other / "vicesbook").mkdir()
+    (other / "vicesbook" / "__init__.py").write_text("")
+    run = other / "data" / "campaign" / "runs" / "r" / "checkpoint.pt"
+    assert portable_path(run) == "data/campaign/runs/r/checkpoint.pt"
+    (other / "vicesbook" / "__init__.py").unlink()  # a .git alone is some other repository
+    assert portable_path(run) == str(run)
 
 
 def test_a_checkpoint_of_another_format_gets_a_clear_error(tmp_path):

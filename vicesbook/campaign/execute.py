@@ -17,6 +17,7 @@ import numpy as np
 from vicesbook.campaign.plan import Item, Plan, _eval_path, _source_item, work_items
 from vicesbook.campaign.rules import eligibility, transfer_not_applicable
 from vicesbook.campaign.status import _iteration_seconds, measured_rates
+from vicesbook.experiments.provenance import portable_path
 from vicesbook.experiments.rundir import atomic_write_text
 from vicesbook.glstate import agent_render_environment
 
@@ -98,6 +99,13 @@ def _item_command(plan: Plan, item: Item, deadline: float) -> list[str]:
             str(plan.path), "--root", str(plan.root), "--deadline", repr(deadline)]
 
 
+def _portable(cmd: list[str]) -> list[str]:
+    """``cmd`` as a log records it: ``python`` for the interpreter and every absolute path
+    relative to its checkout (``portable_path``), so that logs in ``data/`` name no machine's
+    folders."""
+    return ["python", *(portable_path(a) if os.path.isabs(a) else a for a in cmd[1:])]
+
+
 def _item_log(plan: Plan, item: Item) -> Path:
     """Where an item's process output goes: ``<root>/logs/<item id>.log``."""
     return plan.root / "logs" / (item.id.replace("/", "_").replace(":", "_") + ".log")
@@ -122,7 +130,7 @@ def _run_subprocess(cmd: list[str], log: str, kill_at: float,
     (exit code, last stderr line)."""
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as out:
-        out.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")
+        out.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(_portable(cmd))}\n")
         out.flush()
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, text=True,
                                 env={**agent_render_environment(),

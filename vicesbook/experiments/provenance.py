@@ -14,12 +14,20 @@ _ROOT = Path(vicesbook.__file__).resolve().parent.parent
 
 
 def portable_path(path: str | Path) -> str:
-    """``path`` relative to the repository root when it lies inside it (results must not record
-    one machine's folders), else unchanged."""
-    try:
-        return Path(path).resolve().relative_to(_ROOT).as_posix()
-    except ValueError:
-        return str(path)
+    """``path`` relative to the repository it lies in (results must not record one machine's
+    folders), else unchanged. That repository is this code's checkout or, failing that, the
+    nearest enclosing vicesbook checkout (a ``.git`` beside a ``vicesbook/`` package): the
+    campaign runs its code from a fixed worktree and writes into the main checkout's
+    ``data/``, and its records name the file inside that checkout."""
+    resolved = Path(path).resolve()
+    for root in (_ROOT, *resolved.parents):
+        if root == _ROOT or ((root / ".git").exists()
+                             and (root / "vicesbook" / "__init__.py").is_file()):
+            try:
+                return resolved.relative_to(root).as_posix()
+            except ValueError:
+                continue
+    return str(path)
 
 
 def code_version() -> str:
