@@ -124,7 +124,9 @@ def test_a_two_node_cluster_without_a_shared_disk_survives_a_node_kill(tmp_path)
         pids = _raylet_pids("vb_node2")
         assert len(pids) == 1, pids
         os.kill(pids[0], signal.SIGKILL)
-        driver.wait(timeout=600)
+        # the driver's own --hours 0.3 (18 min) bounds it; under a training campaign's load the
+        # resumed run took 1,013 s after the kill (idle: ~60 s)
+        driver.wait(timeout=1200)
         log = out.read_text()
         assert driver.returncode == 0, log[-3000:]
     finally:
