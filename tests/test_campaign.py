@@ -922,3 +922,37 @@ def test_an_item_log_names_no_machine_folder(tmp_path):
     assert header.endswith(f"python -c print('ran') data/campaign/plan.toml --root {tmp_path}/r")
     assert sys.executable not in header and str(_ROOT) not in header
 
+
+
+def test_committed_results_name_no_machine_folder():
+    """Every checkpoint a committed result names (evaluation tables, run configs' branched_from)
+    is relative to the checkout, so data/ reads the same on any machine (2026-12-24: the
+    campaign's worktree layout had left absolute paths)."""
+    import csv
+    import json
+    import os
+
+    from vicesbook.experiments.provenance import _ROOT
+    data = _ROOT / "data"
+
+    def names(obj):
+        if isinstance(obj, dict):
+            for key, value in obj.items():
+                if key == "checkpoint" and isinstance(value, str):
+                    yield value
+                yield from names(value)
+        elif isinstance(obj, list):
+            for value in obj:
+                yield from names(value)
+
+    absolute = []
+    for path in data.rglob("*.csv"):
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            if "checkpoint" in (reader.fieldnames or []):
+                absolute += [f"{path}: {row['checkpoint']}" for row in reader
+                             if os.path.isabs(row["checkpoint"])]
+    for path in data.rglob("*.json"):
+        absolute += [f"{path}: {name}" for name in names(json.loads(path.read_text()))
+                     if os.path.isabs(name)]
+    assert not absolute, absolute[:5]
