@@ -4,6 +4,7 @@ bit; every lineage field does what the authors' task code does, on scripted epis
 import numpy as np
 import pytest
 
+from vicesbook.control.interpolation import rotate_quat
 from vicesbook.control.operational import orientation_error
 from vicesbook.robots import ARMS
 from vicesbook.tasks import door, make, path_following, wiping
@@ -106,31 +107,41 @@ def test_lineage_builds_on_every_arm_with_the_same_interfaces(task):
         assert specs["paper_text"] == specs["lineage"], robot
 
 
-def _hold_orientation_door(env, lead=np.deg2rad(15.0)):
-    """Move the cage along the handle's arc holding the tool's start orientation."""
-    task = env.task
-    state = task.controller.read_state()
-    theta = task.door_angle(env.physics)
-    target = door.handle_position(task.hinge_pos, min(theta + lead,
-                                                      door.THETA_GOAL + np.deg2rad(1.5)))
-    space = task.controller.space
-    return space.encode(
-        delta_pos=np.clip(target - state.ee_pos_world, -0.05, 0.05),
-        delta_ori=np.clip(orientation_error(task.ee_home_quat, state.ee_quat_world), -0.2, 0.2))
+def _turn_part_way_door(fraction):
+    """Move the cage along the handle's arc turning the tool by ``fraction`` of the door angle
+    about the vertical (0: hold the start orientation; 1: turn with the leaf)."""
+    def policy(env, lead=np.deg2rad(15.0)):
+        task = env.task
+        state = task.controller.read_state()
+        theta = task.door_angle(env.physics)
+        target = door.handle_position(task.hinge_pos, min(theta + lead,
+                                                          door.THETA_GOAL + np.deg2rad(1.5)))
+        goal = rotate_quat(np.array([0.0, 0.0, fraction * theta]), task.ee_home_quat)
+        return task.controller.space.encode(
+            delta_pos=np.clip(target - state.ee_pos_world, -0.05, 0.05),
+            delta_ori=np.clip(orientation_error(goal, state.ee_quat_world), -0.2, 0.2))
+    return policy
+
+
+_half_turn_door = _turn_part_way_door(0.5)
 
 
 def test_lineage_door_starts_on_handle_and_turning_with_the_door_meets_the_limit():
     env = make("door", "panda", "ee_medium", seed=0, settings="lineage", start_noise=0.0)
     env.reset()
     q = env.physics.bind(env.task.arm.joints).qpos
-    # joint 7 0.61 rad from its limit, as the authors' start (2.897 - 2.2877 rad)
+    # joint 7 0.61 rad from its limit, as the authors' start (2.897 - 2.2877 rad), held while
+    # joints 1-6 level the tool
     assert q[6] == pytest.approx(-2.8973 + (2.8973 - 2.28768505), abs=1e-9)
-    # the cage still holds the handle: holding the tool's orientation opens the door
-    ts, steps, _, _ = _run(env, _hold_orientation_door)
+    # the cage still holds the handle: turning the tool by half the door angle opens the door
+    ts, steps, _, _ = _run(env, _half_turn_door)
     assert steps == 1024 and env.task.meters.success > 0.95  # held for the 51.2 s
     assert env.task.meters.joint_limit_hits == 0 and env.task.meters.collisions == 0
+    # holding the start orientation brings link 7 against the leaf (~47 deg): the episode ends
+    ts, steps, rewards, _ = _run(env, _turn_part_way_door(0.0))
+    assert steps < 60 and env.task.meters.collisions == 1 and rewards[-1] == -20.0
     # turning the gripper with the leaf (the paper_text reference) runs joint 7 into its limit
-    # after ~0.5 rad: the episode ends with the collision penalty instead of every other term,
+    # (~44 deg): the episode ends with the collision penalty instead of every other term,
     # and (unsafe_success = zero) scores nothing
     ts, steps, rewards, terms = _run(env, door.scripted_policy)
     assert steps < 60 and ts.last() and env.task.meters.joint_limit_hits == 1
@@ -142,6 +153,27 @@ def test_lineage_door_starts_on_handle_and_turning_with_the_door_meets_the_limit
     _run(env, door.scripted_policy)
     assert env.task.meters.success > 0.95 and env.task.meters.joint_limit_hits == 0
     env.close()
+
+
+def test_every_door_start_cages_the_bar_without_touching_it():
+    """At reset, in both presets and over the twenty evaluation starts, the tool points down
+    (within the start noise's few degrees), the cage holds the bar without contact, and the
+    first step of a zero action meets no contact force. The lineage start turns joint 7 by
+    176 deg about an axis 7.3 deg off the vertical; unlevelled, that tilted the tool 14.6 deg
+    and pressed the bar against the palm and both fingers (up to 2.7 kN on start 10006)."""
+    for settings in ("paper_text", "lineage"):
+        tilts = []
+        for seed in range(10_000, 10_020):
+            env = make("door", "panda", "ee_medium", seed=seed, settings=settings)
+            env.reset()
+            task, data = env.task, env.physics.data
+            tool_z = data.site_xmat[task.controller.reader.site_id].reshape(3, 3)[:, 2]
+            tilts.append(np.degrees(np.arccos(-tool_z[2])))
+            assert data.ncon == 0, (settings, seed)
+            env.step(np.zeros(env.action_spec().shape))
+            assert task.step_meters.force_max == 0.0, (settings, seed)
+            env.close()
+        assert max(tilts) < 6.0, (settings, max(tilts))
 
 
 # per joint space, a constant action that drives a joint into its limit (index, sign)
@@ -178,7 +210,7 @@ def _pull_closed(env):
                           -0.2, 0.2))
 
 
-@pytest.mark.parametrize("policy", [_hold_orientation_door, _pull_closed])
+@pytest.mark.parametrize("policy", [_half_turn_door, _pull_closed])
 def test_lineage_door_reward_terms_follow_the_authors_formulas(policy):
     env = make("door", "panda", "ee_high", seed=1, settings="lineage")
     task = env.task
@@ -213,7 +245,7 @@ def test_lineage_door_reward_terms_follow_the_authors_formulas(policy):
         assert terms["handle"] == pytest.approx(1.0 if near else 0.5 * (1 - np.tanh(3 * d)))
         handle_terms.append(terms["handle"])
         assert ts.reward == pytest.approx(sum(terms.values()))
-    if policy is _hold_orientation_door:
+    if policy is _half_turn_door:
         assert steps == 1024  # the authors' horizon
         assert min(handle_terms) == 1.0  # the cage stays at the handle all the way
         assert task.meters.success > 0.9
@@ -386,11 +418,12 @@ def test_an_arm_contact_ends_the_lineage_door_but_not_the_paper_text_one():
         env = make("door", "panda", "joint_impedance", seed=0, settings=settings)
         rng = np.random.default_rng(0)
         ts, steps, rewards, terms = _run(
-            env, lambda env: np.clip(rng.normal(0.0, 0.6, env.action_spec().shape), -1, 1))
+            env, lambda env: np.clip(rng.normal(0.0, 1.0, env.action_spec().shape), -1, 1))
         ends[settings] = (steps, env.task.meters.collisions, rewards[-1], terms[-1],
                           env.task.meters.success)
         env.close()
     steps, collisions, last, terms, success = ends["lineage"]
     assert steps < 200 and collisions == 1 and last == -20.0 and terms["unsafe"] == -20.0
     assert success == 0.0
-    assert ends["paper_text"][0] == 200  # the same start's episode runs to the time limit
+    # the same actions' episode runs to the time limit, through its arm contacts
+    assert ends["paper_text"][0] == 200 and ends["paper_text"][1] > 0

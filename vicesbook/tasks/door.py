@@ -54,6 +54,7 @@ fingers' width (y), with the noisy tool orientation kept: the handle stays caged
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
@@ -100,18 +101,51 @@ ON_HANDLE_ROBOTS = ("panda",)  # the authors start only their PandaDoor on the h
 
 
 def on_handle_qpos(arm, margin: float) -> tuple[float, ...]:
-    """The lineage door's ``on_handle`` start (see DoorSettings): the Panda's home pose with
-    joint 7 ``margin`` rad (0.61) above its lower limit, q7 = -2.2877 rad. That is the side the
-    wrist turns towards when the cage turns with the leaf (our closed gripper is mounted at
-    another angle than the authors' Franka hand, so their +2.2877 rad mirrors to -2.2877 here):
-    a policy that turns the wrist with the door meets the limit after ~0.5 rad, one that holds
-    the tool's orientation opens the door (tests/test_task_settings.py). Other arms keep their
-    home pose: the authors' code starts only the Panda on the handle."""
+    """The lineage door's ``on_handle`` start (see DoorSettings), first step: the Panda's home
+    pose with joint 7 ``margin`` rad (0.61) above its lower limit, q7 = -2.2877 rad. That is the
+    side the wrist turns towards when the cage turns with the leaf (our closed gripper is
+    mounted at another angle than the authors' Franka hand, so their +2.2877 rad mirrors to
+    -2.2877 here): a policy that turns the wrist with the door meets the limit after ~0.5 rad,
+    one that holds the tool's orientation opens the door (tests/test_task_settings.py). Other
+    arms keep their home pose: the authors' code starts only the Panda on the handle.
+
+    Joint 7's axis is 7.3 deg off the vertical at home (the tool mount's pitch makes the tool
+    vertical there), so this turn alone tilts the tool 14.6 deg and jams the bar between the
+    palm and both fingers; :func:`level_on_handle_qpos` then levels it."""
     q = list(arm.home_qpos)
     if arm.spec.name not in ON_HANDLE_ROBOTS:
         return tuple(q)
     q[-1] = float(arm.joints[-1].range[0]) + float(margin)
     return tuple(q)
+
+
+def level_on_handle_qpos(controller, ee_pos: np.ndarray, ee_rot: np.ndarray) -> tuple[float, ...]:
+    """The ``on_handle`` start, second step: from the turned posture (the arm at it, the tool at
+    ``ee_pos`` with rotation ``ee_rot``), rotate the tool by the smallest rotation that points
+    its z axis straight down again, with joint 7 held at its turned angle and the tool centre
+    kept in place (inverse kinematics over joints 1-6). The cage is then the paper_text home's
+    turned about the vertical bar and holds the bar without touching it, and the joint-7 margin
+    to the limit is exactly ``on_handle_margin``. Levelling was added at the fifth registration
+    of ``plan.toml``: before it, the tilted tool pressed on the bar from the first step (a
+    contact at reset in every lineage episode, up to 2.7 kN in one of the twenty evaluation
+    starts)."""
+    z, down = ee_rot[:, 2], np.array([0.0, 0.0, -1.0])
+    axis = np.cross(z, down)
+    sin = float(np.linalg.norm(axis))
+    turn = np.eye(3)
+    if sin > 1e-12:
+        quat = np.empty(4)
+        mujoco.mju_axisAngle2Quat(quat, axis / sin, float(np.arctan2(sin, z @ down)))
+        flat = np.empty(9)
+        mujoco.mju_quat2Mat(flat, quat)
+        turn = flat.reshape(3, 3)
+    goal = np.empty(4)
+    mujoco.mju_mat2Quat(goal, (turn @ ee_rot).ravel())
+    last = len(controller.arm.joints) - 1
+    err = solve_ik(controller, ee_pos, goal, fixed=(last,), max_iters=300)
+    if err > 1e-4:
+        raise RuntimeError(f"levelling the on_handle start left a pose error of {err:.2e}")
+    return tuple(float(x) for x in controller.physics.bind(controller.arm.joints).qpos)
 
 
 class Door(composer.Entity):
@@ -178,7 +212,8 @@ class DoorOpening(ControlledTask):
                          terminate_on_joint_limit=True, action_space_options=action_space_options,
                          profile=profile, start_noise=start_noise)
         if self.settings.start == "on_handle":
-            self._arm.home_qpos = on_handle_qpos(self._arm, self.settings.on_handle_margin)
+            self._on_handle_turned = on_handle_qpos(self._arm, self.settings.on_handle_margin)
+            self._arm.home_qpos = self._on_handle_turned
 
     video_camera = "door_side"
     DIVERGENCE_PENALTY = DIVERGENCE_PENALTY
@@ -203,6 +238,12 @@ class DoorOpening(ControlledTask):
         return list(self.door.mjcf_model.find_all("geom"))
 
     def after_compile(self, physics, random_state) -> None:
+        if self.settings.start == "on_handle" and self._arm.spec.name in ON_HANDLE_ROBOTS:
+            # the turned posture (set in __init__), then the tool levelled with joint 7 held
+            self._arm.home_qpos = self._on_handle_turned
+            super().after_compile(physics, random_state)
+            self._arm.home_qpos = level_on_handle_qpos(self.controller, self.ee_home,
+                                                       self._ee_home_rot)
         super().after_compile(physics, random_state)
         # hinge axis such that the handle axis passes through the cage centre at home
         self.hinge_pos = self.ee_home + np.array([STANDOFF, HANDLE_RADIUS, 0.0])

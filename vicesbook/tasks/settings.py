@@ -102,8 +102,13 @@ class DoorSettings(_Settings):
     Franka hand; our closed gripper cages a vertical bar from above, so we keep what matters
     for the paper's joint-limit finding: how far the wrist can turn, in the direction that
     turning with the door asks for, before its limit (here the lower one: q7 = -2.2877; see
-    :func:`vicesbook.tasks.door.on_handle_qpos`). Turning the last joint turns the cage about
-    the vertical bar, which it still cages. Other arms (transfer) start at home, as the
+    :func:`vicesbook.tasks.door.on_handle_qpos`). Joints 1-6 then level the tool, which the
+    turn alone tilts 14.6 deg (joint 7's axis is 7.3 deg off the vertical at home), so the
+    cage holds the vertical bar without touching it, as at home
+    (:func:`vicesbook.tasks.door.level_on_handle_qpos`; fifth registration of ``plan.toml``).
+    Turning the tool with the leaf then meets joint 7's limit at ~44 deg of door angle,
+    holding its start orientation brings link 7 against the leaf at ~47 deg, and turning it
+    by half the door angle opens the door. Other arms (transfer) start at home, as the
     authors' code starts only the Panda on the handle.
     ``reward``: ``paper_text`` (progress, a goal bonus of 1 per step, see the door module) or
     ``lineage`` (the authors' terms: +500 per step within 0.05 rad of their 1.04 rad goal and
