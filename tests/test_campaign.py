@@ -582,6 +582,65 @@ def test_first_runs_go_first_and_a_gate_holds_the_task_until_its_proof_learned(t
         gate(plan, others[0])
 
 
+def test_the_wiping_proofs_are_reported_as_their_gates_read_them(tmp_path):
+    from vicesbook.campaign.proofs import PAPER_FORCE, proof_table, report_lines
+
+    plan = load_plan(plan_path(), root=tmp_path)
+    table = proof_table(plan)
+    # tranche 1's proof (order.gates.wiping) and arm D's, each once, before any run exists
+    assert list(table["run"]) == ["phase1/wiping/vices/s0", "lineage_phase1/wiping/vices/s0"]
+    assert list(table["preset"]) == ["paper_text", "lineage"]
+    assert list(table["gate_state"]) == ["waits", "waits"] and PAPER_FORCE == 28.0
+    items = {it.id: it for it in training_items(plan)}
+    t1, d = (items[r].run_dir(plan) for r in table["run"])
+    t1.mkdir(parents=True)
+    d.mkdir(parents=True)
+    (t1 / "done.json").write_text("{}")
+    steps = np.arange(1, 16) * 6000
+    pd.DataFrame({"env_steps": steps, "episode/success": [0.1] * 5 + [0.8] * 10,
+                  "episode/force_mean_contact": [90.0] * 5 + [45.0] * 10}
+                 ).to_csv(t1 / "metrics.csv", index=False)
+    pd.DataFrame({"success": [0.9, 1.0] * 10, "force_mean_contact": [25.0, 35.0] * 10,
+                  "force_max": [50.0] * 19 + [807.0], "collisions": [0] * 20}
+                 ).to_csv(t1 / "eval_panda.csv", index=False)
+    # arm D, part way: a checkpoint and four iterations; the training numbers are so far
+    (d / "checkpoint.pt").write_bytes(b"")
+    pd.DataFrame({"env_steps": steps[:4], "episode/success": [0.2, 0.3, 0.4, 0.5],
+                  "episode/force_mean_contact": [10.0, 20.0, 30.0, 40.0]}
+                 ).to_csv(d / "metrics.csv", index=False)
+    table = proof_table(plan).set_index("preset")
+    first, lineage = table.loc["paper_text"], table.loc["lineage"]
+    assert (first["state"], first["env_steps"], first["gate_state"]) == ("done", 90_000, "open")
+    assert first["train_success"] == pytest.approx(0.8)
+    assert first["train_force_mean_contact"] == pytest.approx(45.0)
+    assert first["eval_success"] == pytest.approx(0.95)
+    assert first["eval_force_mean_contact"] == pytest.approx(30.0)
+    assert first["eval_force_max"] == 807.0 and first["eval_episodes"] == 20
+    assert (lineage["state"], lineage["env_steps"], lineage["iterations"]) == ("partial", 24_000, 4)
+    assert lineage["train_success"] == pytest.approx(0.35)
+    assert lineage["gate_why"] == "waits for the proof run lineage_phase1/wiping/vices/s0"
+    assert report_lines(proof_table(plan))[-4] == (
+        "| lineage | lineage_phase1/wiping/vices/s0 | partial | 0.02M of 1.00M | 0.350, 25.0 N "
+        "| - | waits for this run |")
+    lines = report_lines(proof_table(plan))
+    assert ("| paper_text | phase1/wiping/vices/s0 | done | 0.09M of 1.00M | 0.800, 45.0 N | "
+            "0.950, 30.0 N, 807 N (20) | open |") in lines
+    assert ("- phase1/wiping/vices/s0 (order.gates.wiping): episode/success 0.800 (needs >= 0.7, "
+            "last 10 iterations): holds; force_mean_contact 30.000 (needs < 40, 20 evaluation "
+            "episodes): holds.") in lines
+    # arm D finished below the gate's 0.7: held, with the reason the held cells' state gives
+    (d / "done.json").write_text("{}")
+    pd.DataFrame({"env_steps": np.arange(1, 11) * 6000, "episode/success": [0.65] * 10}
+                 ).to_csv(d / "metrics.csv", index=False)
+    lineage = proof_table(plan).set_index("preset").loc["lineage"]
+    assert lineage["gate_state"] == "held"
+    assert lineage["gate_why"] == "episode/success 0.650 < 0.7 (last 10 iterations)"
+    held = items["lineage_phase1/wiping/ee_low/s0"]
+    assert gate(plan, held) == (False, "the proof run lineage_phase1/wiping/vices/s0 reached "
+                                "episode/success 0.650 < 0.7 (last 10 iterations): find out "
+                                "why before spending the other runs")
+
+
 def test_vices_path_following_evaluation_writes_the_trace_and_claim_10s_statistic(tmp_path):
 
     plan = _plan(tmp_path, """

@@ -230,5 +230,7 @@ def test_claim_11s_study_runs_both_registered_stop_rules_on_the_best_run(tiny_po
     lines = stop_rule_lines(plan)
     primary = [ln for ln in lines if "stop rule filtered (50 ms)" in ln]
     assert len(primary) == 1 and "/2 trials" in primary[0] and "post hoc" in primary[0]
+    assert lines[-1] == ("- lineage: not run yet: no finished and evaluated wiping vices run "
+                         "(lineage_phase1/wiping/vices) to run it on")
     with pytest.raises(ValueError, match="no finished and evaluated wiping vices run"):
         stop_rule_study(plan, "lineage")

@@ -3,7 +3,7 @@ registered, tranche 2's revised rules per column), its per-seed values as a plot
 closing summary a reader takes away.
 
 For notebooks: :func:`load_findings`, :func:`summary_table`, :func:`plot_claim`,
-:func:`takeaway`.
+:func:`takeaway`, :func:`wiping_proofs`, :func:`plot_proofs`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vicesbook.campaign import sensitivity
+from vicesbook.campaign import proofs, sensitivity
 from vicesbook.campaign.plan import load_plan
 from vicesbook.paths import campaign_dir
 
@@ -177,9 +177,45 @@ def takeaway(f: Findings) -> pd.DataFrame:
                               ).set_index("claim")
 
 
+def wiping_proofs(f: Findings) -> pd.DataFrame:
+    """The wiping proofs (:func:`vicesbook.campaign.proofs.proof_table`), as ``campaign
+    tables`` wrote them (``wiping_proofs.csv``) or read from the runs where it is missing."""
+    path = f.plan.root / "wiping_proofs.csv"
+    if path.exists() and path.stat().st_size:
+        return pd.read_csv(path)
+    return proofs.proof_table(f.plan)
+
+
+def plot_proofs(f: Findings, axes=None):
+    """The proof runs' training curves, one line per preset: the wiped fraction against the
+    gate's 0.7, and the contact force against the 40 N payload and the paper's 28 N (the
+    stochastic policy's, which presses harder than the evaluation's mean action)."""
+    import matplotlib.pyplot as plt
+
+    curves = proofs.proof_curves(f.plan)
+    if axes is None:
+        axes = plt.subplots(1, 2, figsize=(10, 3.2))[1]
+    for (preset, run), g in curves.groupby(["preset", "run"], sort=False) if not curves.empty \
+            else []:
+        for ax, column in zip(axes, proofs.CURVE_COLUMNS):
+            if column in g:
+                ax.plot(g["env_steps"] / 1e6, g[column], lw=1.2, label=f"{preset} ({run})")
+    axes[0].axhline(0.7, color="0.4", ls="--", lw=1, label="gate: 0.7")
+    axes[1].axhline(40.0, color="tab:red", ls="--", lw=1, label="payload 40 N")
+    axes[1].axhline(proofs.PAPER_FORCE, color="0.4", ls=":", lw=1,
+                    label=f"paper {proofs.PAPER_FORCE:g} N")
+    for ax, label in zip(axes, ("wiped fraction", "contact force (N)")):
+        ax.set_xlabel("env steps (M)")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=8, framealpha=0.8)
+    axes[0].set_title("Wiping proofs: training curves (one run each, n=1)", fontsize=11)
+    return axes
+
+
 def turned_by(f: Findings, claim: int) -> str:
     """Arm C's answer for a claim (:func:`vicesbook.campaign.sensitivity.turned_by`)."""
     return sensitivity.turned_by(f.sensitivity, claim)
 
 
-__all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "turned_by", "Findings"]
+__all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "turned_by",
+           "wiping_proofs", "plot_proofs", "Findings"]

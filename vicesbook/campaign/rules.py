@@ -116,44 +116,61 @@ def gate(plan: Plan, item: Item) -> tuple[bool, str]:
         return state == "pending", why
     if not spec or item.kind == "eval" or item.run_id == spec["run"]:
         return True, ""
+    waiting, levels = proof_levels(plan, spec, f"plan gate of {item.id}")
+    if waiting:
+        return False, waiting
+    failed = [c["failed"] for c in levels if c["failed"]]
+    if not failed:
+        return True, ""
+    return False, (f"the proof run {spec['run']} reached {'; '.join(failed)}: find out why "
+                   "before spending the other runs")
+
+
+def proof_levels(plan: Plan, spec: dict, who: str = "plan gate") -> tuple[str, list[dict]]:
+    """A proof gate's conditions read on its proof run: ``(what it waits for, [])`` until the
+    run is finished (and evaluated on the Panda, where a condition reads the evaluation), then
+    ``("", conditions)``, each a dict with the condition (``column``, ``kind``, ``value``,
+    ``source``), ``where`` it was read (the last ``window`` iterations or the evaluation
+    episodes), its ``level`` (NaN where it cannot be read) and why it ``failed`` ("" if it
+    holds). ``who`` names the gate in the error for an unknown proof run."""
     proof = next((x for x in training_items(plan) if x.id == spec["run"]), None)
     if proof is None:
-        raise ValueError(f"plan gate of {item.id} names an unknown run {spec['run']!r}")
+        raise ValueError(f"{who} names an unknown run {spec['run']!r}")
     run_dir = proof.run_dir(plan)
     if not (run_dir / "done.json").exists():
-        return False, f"waits for the proof run {proof.id}"
+        return f"waits for the proof run {proof.id}", []
     conditions = gate_conditions(spec)
     evaluation = None
     if any(source == "evaluation" for *_, source in conditions):
         path = run_dir / "eval_panda.csv"
         if not path.exists():
-            return False, f"waits for the Panda evaluation of the proof run {proof.id}"
+            return f"waits for the Panda evaluation of the proof run {proof.id}", []
         evaluation = pd.read_csv(path)
     metrics = pd.read_csv(run_dir / "metrics.csv")
     window = int(spec.get("window", 10))
-    failed = []
+    out = []
     for column, kind, value, source in conditions:
         table = metrics if source == "training" else evaluation
         where = (f"last {window} iterations" if source == "training"
                  else f"{len(evaluation)} evaluation episodes")
+        row = {"column": column, "kind": kind, "value": value, "source": source,
+               "where": where, "level": float("nan"), "failed": ""}
+        out.append(row)
         if column not in table:
-            failed.append(f"no column {column} ({source})")
+            row["failed"] = f"no column {column} ({source})"
             continue
         # training: the last `window` iterations, each with a value; evaluation: every episode
         tail = table[column].tail(window) if source == "training" else table[column]
         if (source == "training" and len(tail) < window) or len(tail) == 0 \
                 or not np.isfinite(tail).all():
-            failed.append(f"{column} has {int(np.isfinite(tail).sum())} values in the {where}")
+            row["failed"] = f"{column} has {int(np.isfinite(tail).sum())} values in the {where}"
             continue
-        level = float(tail.mean())
+        row["level"] = level = float(tail.mean())
         ok = level >= value if kind == "at_least" else level < value
         if not ok:
-            failed.append(f"{column} {level:.3f} {'<' if kind == 'at_least' else '>='} {value:g} "
-                          f"({where})")
-    if not failed:
-        return True, ""
-    return False, (f"the proof run {proof.id} reached {'; '.join(failed)}: find out why before "
-                   "spending the other runs")
+            row["failed"] = (f"{column} {level:.3f} {'<' if kind == 'at_least' else '>='} "
+                             f"{value:g} ({where})")
+    return "", out
 
 
 def eligibility(plan: Plan, item: Item) -> tuple[bool | None, str]:

@@ -74,12 +74,15 @@ def stop_rule_lines(plan) -> list[str]:
     lines = ["", "## Claim 11: sim-to-real proxy, two safety-stop rules (plan "
              "`[tranche2.sim_to_real]`)", "", f"Paper: {spec['paper']}. Rule: {spec['rule']} "
              f"(primary stop rule: {spec['primary']}).", ""]
-    found = False
     for preset in PRESET_PHASES:
         path = plan.root / "sim_to_real" / f"{preset}.csv"
         if not path.exists():
+            phase_dir = f"{PRESET_PHASES[preset]}/wiping/vices"
+            lines.append(f"- {preset}: not run yet" + (
+                f": no finished and evaluated wiping vices run ({phase_dir}) to run it on"
+                if best_wiping_run(plan, preset) is None else
+                f" (`python -m vicesbook campaign sim-to-real --preset {preset}`)"))
             continue
-        found = True
         t = pd.read_csv(path)
         for rule, g in t.groupby("stop_rule", sort=False):
             wins, n = int(g["success"].sum()), len(g)
@@ -97,6 +100,4 @@ def stop_rule_lines(plan) -> list[str]:
                          f"({1000 * g['window_s'].iloc[0]:.0f} ms): {wins}/{n} trials wiped more "
                          f"than {spec['success_fraction']:.0%}, {len(stops)} safety stops{peak}; "
                          f"mean wiped {g['wiped_fraction'].mean():.2f}{verdict}")
-    if not found:
-        lines.append("Not run yet (`python -m vicesbook campaign sim-to-real --preset ...`).")
     return lines
