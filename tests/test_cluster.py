@@ -104,7 +104,7 @@ def test_a_two_node_cluster_without_a_shared_disk_survives_a_node_kill(tmp_path)
                        capture_output=True, timeout=180)
         with open(out, "w") as stdout:
             driver = subprocess.Popen(
-                [sys.executable, "-m", "vicesbook", "campaign", "run", "--hours", "0.3",
+                [sys.executable, "-m", "vicesbook", "campaign", "run", "--hours", "0.5",
                  "--backend", "ray", "--ray-address", f"127.0.0.1:{port}", "--ray-prefer",
                  "vb_node2", "--snapshot-seconds", "1", "--plan", str(plan.path),
                  "--allow-dirty"], stdout=stdout, stderr=subprocess.STDOUT, env=base,
@@ -124,9 +124,10 @@ def test_a_two_node_cluster_without_a_shared_disk_survives_a_node_kill(tmp_path)
         pids = _raylet_pids("vb_node2")
         assert len(pids) == 1, pids
         os.kill(pids[0], signal.SIGKILL)
-        # the driver's own --hours 0.3 (18 min) bounds it; under a training campaign's load the
-        # resumed run took 1,013 s after the kill (idle: ~60 s)
-        driver.wait(timeout=1200)
+        # the driver's own --hours 0.5 (30 min) bounds it; under a training campaign's load the
+        # resumed run took 1,013 s after the kill (idle: ~60 s), and once its 18 min deadline
+        # came before the evaluation (a test of 1,121 s in all)
+        driver.wait(timeout=1900)
         log = out.read_text()
         assert driver.returncode == 0, log[-3000:]
     finally:
