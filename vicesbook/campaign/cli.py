@@ -37,9 +37,11 @@ def add_arguments(sub) -> None:
     c = sub.add_parser("campaign",
                        help="the reproduction campaign: plan | status | run | tables | findings")
     c.add_argument("action", choices=["plan", "status", "run", "tables", "findings", "item",
-                                      "reanalyse", "sim-to-real"],
+                                      "reanalyse", "sim-to-real", "diagnose"],
                    help="reanalyse: the evaluation-only re-analyses of tranche 1 (see "
-                        "vicesbook.campaign.reanalysis), then the tables")
+                        "vicesbook.campaign.reanalysis), then the tables; diagnose: the "
+                        "registered parking diagnostic of the lineage path-following runs (see "
+                        "vicesbook.campaign.parking), then the tables")
     c.add_argument("item", nargs="?", help="(item) the work item id")
     c.add_argument("--plan", default=None, help="plan file (default data/campaign/plan.toml)")
     c.add_argument("--root", default=None, help="results folder (default: the plan's folder)")
@@ -89,6 +91,11 @@ def main(args) -> int:
     if args.action == "reanalyse":
         from vicesbook.campaign.reanalysis import run_sawyer_variants
         print(f"re-analysis: {run_sawyer_variants(plan)} Sawyer wiping evaluations run")
+        _print_tables(plan)
+        return 0
+    if args.action == "diagnose":
+        from vicesbook.campaign.parking import run_parking
+        print(f"parking diagnostic: {run_parking(plan)} run(s) diagnosed")
         _print_tables(plan)
         return 0
     if args.action == "sim-to-real":

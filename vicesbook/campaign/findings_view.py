@@ -3,7 +3,8 @@ registered, tranche 2's revised rules per column), its per-seed values as a plot
 closing summary a reader takes away.
 
 For notebooks: :func:`load_findings`, :func:`summary_table`, :func:`plot_claim`,
-:func:`takeaway`, :func:`wiping_proofs`, :func:`plot_proofs`.
+:func:`takeaway`, :func:`wiping_proofs`, :func:`plot_proofs`, :func:`path_parking`,
+:func:`plot_parking`.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vicesbook.campaign import proofs, sensitivity
+from vicesbook.campaign import parking, proofs, sensitivity
 from vicesbook.campaign.plan import load_plan
 from vicesbook.paths import campaign_dir
 
@@ -212,10 +213,59 @@ def plot_proofs(f: Findings, axes=None):
     return axes
 
 
+def path_parking(f: Findings) -> pd.DataFrame:
+    """The registered parking diagnostic per run (:func:`vicesbook.campaign.parking.
+    parking_table`), as ``campaign tables`` wrote it (``path_parking.csv``) or read from the
+    runs where it is missing."""
+    path = f.plan.root / "path_parking.csv"
+    if path.exists() and path.stat().st_size:
+        return pd.read_csv(path)
+    return parking.parking_table(f.plan)
+
+
+def plot_parking(f: Findings, ax=None):
+    """Each diagnosed run's parking distance per action space (one marker per seed: open for
+    the seeds the mechanism was stated from, filled for the judged seeds; grey where the run
+    passed all four via-points or its space is excluded), with the registered band and the
+    5 cm hit sphere; the title states n."""
+    import matplotlib.pyplot as plt
+
+    from vicesbook.tasks.path_following import HIT_RADIUS
+    table = path_parking(f)
+    spec = parking.parking_spec(f.plan)
+    if spec is None:
+        raise ValueError("the plan has no [tranche2.diagnostics.path_parking] table")
+    if ax is None:
+        ax = plt.subplots(figsize=(9, 3.4))[1]
+    shown = table[table["episodes"] > 0] if not table.empty else table
+    spaces = list(dict.fromkeys(shown["action_space"])) if not shown.empty else []
+    for _, r in shown.iterrows():
+        x = spaces.index(r["action_space"]) + 0.08 * (r["seed"] - 2)
+        grey = not r["failing"] or r["excluded"]
+        colour = "0.6" if grey else ("tab:blue" if r["role"] == "formed on" else "tab:orange")
+        ax.plot(x, 100 * r["d_park_m"], "o", ms=6, color=colour,
+                mfc="none" if r["role"] == "formed on" else colour)
+    low, high = (100 * float(v) for v in spec["band_m"])
+    ax.axhspan(low, high, color="tab:green", alpha=0.12, label=f"registered band {low:g}-{high:g} cm")
+    ax.axhline(100 * HIT_RADIUS, color="tab:red", ls="--", lw=1, label="hit sphere 5 cm")
+    ax.set_xticks(range(len(spaces)), spaces, rotation=20, fontsize=8)
+    ax.set_ylabel("parking distance (cm)")
+    ax.set_yscale("symlog", linthresh=1.0)
+    named = lambda key: ", ".join(map(str, spec.get(key, [])))  # noqa: E731
+    ax.plot([], [], "o", mfc="none", color="tab:blue",
+            label=f"formed on (seeds {named('formed_on_seeds')})")
+    ax.plot([], [], "o", color="tab:orange", label=f"judged (seeds {named('judged_seeds')})")
+    ax.plot([], [], "o", color="0.6", label="passed 4/4 or excluded")
+    ax.legend(fontsize=7, ncol=2, framealpha=0.8)
+    ax.set_title(f"Lineage path following: where each policy parks (n={len(shown)} runs, "
+                 f"one marker per seed)", fontsize=11)
+    return ax
+
+
 def turned_by(f: Findings, claim: int) -> str:
     """Arm C's answer for a claim (:func:`vicesbook.campaign.sensitivity.turned_by`)."""
     return sensitivity.turned_by(f.sensitivity, claim)
 
 
 __all__ = ["load_findings", "summary_table", "plot_claim", "takeaway", "turned_by",
-           "wiping_proofs", "plot_proofs", "Findings"]
+           "wiping_proofs", "plot_proofs", "path_parking", "plot_parking", "Findings"]

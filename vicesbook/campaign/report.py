@@ -8,7 +8,7 @@ import math
 
 import pandas as pd
 
-from vicesbook.campaign import proofs, reanalysis, revised, sensitivity
+from vicesbook.campaign import parking, proofs, reanalysis, revised, sensitivity
 from vicesbook.campaign.findings import _Data, _skipped_note
 from vicesbook.campaign.plan import Plan
 from vicesbook.campaign.tables import _provenance
@@ -167,7 +167,7 @@ def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[l
     """Tranche 2's revised findings, arm C's sensitivity table and the re-analyses of tranche
     1, then the closing summary per claim, as report lines and their tables
     (``tranche2_findings``, ``tranche2_values``, ``sensitivity``, ``reanalysis``,
-    ``reanalysis_verdicts``, ``wiping_proofs``, ``tranche2_summary``)."""
+    ``reanalysis_verdicts``, ``path_parking``, ``wiping_proofs``, ``tranche2_summary``)."""
     tables, lines, glance = {}, [], []
     if "tranche2" in plan.data:
         claims2, values2 = revised.revised_findings(plan, data)
@@ -184,6 +184,9 @@ def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[l
         judged = reanalysis.verdicts(plan, table, data) if not table.empty else pd.DataFrame()
         tables["reanalysis"], tables["reanalysis_verdicts"] = table, judged
         lines += reanalysis.report_lines(table, judged)
+        if parking.parking_spec(plan):  # the registered parking mechanism (claims 1, 3)
+            tables["path_parking"] = parking.parking_table(plan)
+            lines += parking.report_lines(plan, tables["path_parking"])
         tables["wiping_proofs"] = proofs.proof_table(plan)
         lines += proofs.report_lines(tables["wiping_proofs"])
         lines += stop_rule_lines(plan)

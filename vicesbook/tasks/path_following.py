@@ -71,6 +71,16 @@ DIVERGENCE_PENALTY = HIT_BONUS  # no termination penalty here: a via-point's wor
 PHASE2_ENERGY_PENALTY = 0.075
 
 
+def dense_reward(settings, distance: float) -> float:
+    """The dense term of one control step at ``distance`` (m) from the target via-point under
+    ``settings`` (a :class:`~vicesbook.tasks.settings.PathSettings`): ``dense_weight / (1 + d /
+    DENSE_SCALE)`` (``inverse``, paper_text) or ``dense_weight (1 - tanh 5d)`` (``tanh``,
+    lineage)."""
+    if settings.dense == "inverse":
+        return settings.dense_weight / (1.0 + distance / DENSE_SCALE)
+    return settings.dense_weight * (1.0 - np.tanh(5.0 * distance))
+
+
 def first_segment_within(points: np.ndarray, center: np.ndarray, radius: float) -> int | None:
     """Index of the first segment of the polyline ``points`` (m, (n, 3)) that passes within
     ``radius`` of ``center`` (closest point of each segment), or None."""
@@ -186,8 +196,7 @@ class PathFollowing(ControlledTask):
             if not (hit_now and st.dense == "tanh"):
                 d = (self.distance_to_next(physics) if self.n_hit < n else
                      float(np.linalg.norm(self._ee(physics) - self.via_points[-1])))
-                terms["dense"] = (st.dense_weight / (1.0 + d / DENSE_SCALE) if st.dense == "inverse"
-                                  else st.dense_weight * (1.0 - np.tanh(5.0 * d)))
+                terms["dense"] = dense_reward(st, d)
         step_energy = self.meters.energy - self._energy_before
         self._energy_before = self.meters.energy
         terms["energy"] = -self.energy_penalty * step_energy
