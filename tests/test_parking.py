@@ -25,10 +25,14 @@ def test_the_hit_trade_follows_from_each_preset_s_dense_term():
     assert lineage["gap_m"] == pytest.approx(0.2)
     assert lineage["dense_before"] == pytest.approx(30 * (1 - math.tanh(0.275)))
     assert lineage["dense_after"] == pytest.approx(30 * (1 - math.tanh(1.0)))
-    assert lineage["repaid_in_steps"] == pytest.approx(100 / (21.95186 - 7.15218), rel=1e-5)
+    # the step that scores pays the bonus in place of its dense term: 30 (1 - tanh 0.25) =
+    # 22.652 at the sphere's edge, so 77.348 net, repaid in 5.226 steps
+    assert lineage["net_bonus"] == pytest.approx(100 - 30 * (1 - math.tanh(0.25)))
+    assert lineage["repaid_in_steps"] == pytest.approx(77.34756 / (21.95186 - 7.15218), rel=1e-5)
     text = parking.hit_trade("paper_text", 0.055)
     # 0.1 / (1 + 1.1) = 0.047619 and 0.1 / (1 + 4) = 0.02: 10 repays 0.027619 a step in 362
     assert text["dense_before"] == pytest.approx(0.1 / 2.1)
+    assert text["net_bonus"] == 10.0  # paper_text keeps the dense term on a hit's step
     assert text["repaid_in_steps"] == pytest.approx(10 / (0.1 / 2.1 - 0.02))
     # the function the trade reads is the task's own dense term, step by step
     env = make("path_following", "panda", "ee_medium", seed=0, settings="lineage")
@@ -38,6 +42,28 @@ def test_the_hit_trade_follows_from_each_preset_s_dense_term():
         d = env.task.distance_to_next(env.physics)
         assert env.task.last_reward_terms["dense"] == dense_reward(
             PRESETS["path_following"]["lineage"], d)
+
+
+@pytest.mark.parametrize("preset", ["lineage", "paper_text"])
+def test_the_step_that_scores_pays_what_the_trade_assumes(preset):
+    """The scripted reference reaches the first via-point: under lineage that step's reward is
+    the bonus alone (no dense term), under paper_text the bonus plus the dense term toward the
+    second via-point, as hit_trade's net bonus assumes."""
+    from vicesbook.tasks.path_following import scripted_policy
+    env = make("path_following", "panda", "ee_medium", seed=0, settings=preset)
+    env.reset()
+    settings = PRESETS["path_following"][preset]
+    for _ in range(40):
+        env.step(scripted_policy(env))
+        if env.task.n_hit:
+            break
+    terms = env.task.last_reward_terms
+    assert env.task.n_hit == 1 and terms["hit"] == settings.hit_bonus
+    if preset == "lineage":
+        assert terms["dense"] == 0.0
+    else:
+        d = env.task.distance_to_next(env.physics)  # to the second via-point now
+        assert terms["dense"] == pytest.approx(dense_reward(settings, d)) and d > 0.1
 
 
 def test_the_diagnostic_replays_the_evaluation_s_episodes_and_the_rule_reads_them(tmp_path):
@@ -96,6 +122,27 @@ prediction = "a test"
     lines = parking.report_lines(plan, table)
     assert any(line.startswith("| ee_medium |") for line in lines)
     assert any("Outcome on the judged seeds" in line for line in lines)
+
+
+def test_only_judged_failing_diagnosed_runs_of_included_spaces_count_and_the_band_is_half_open():
+    spec = {"band_m": [0.05, 0.07], "exclude_spaces": ["joint_torque"]}
+    rows = pd.DataFrame([
+        # run, space, seed, role, eval success, episodes, n_hit, d_min, d_park, return/step
+        ("a", "ee_low", 2, "judged", 0.0, 3, 0, 0.055, 0.05, 21.0),       # the low edge: in
+        ("b", "ee_low", 3, "judged", 0.0, 3, 0, 0.06, 0.07, 21.0),        # the high edge: out
+        ("c", "joint_torque", 2, "judged", 0.0, 3, 0, 0.06, 0.06, 8.0),   # excluded
+        ("d", "vices", 2, "judged", 1.0, 3, 4, 0.0, 0.0, 45.0),           # passed 4/4
+        ("e", "ee_high", 0, "formed on", 0.0, 3, 0, 0.06, 0.06, 21.0),    # formed on
+        ("f", "ee_high", 4, "judged", 0.25, 0, math.nan, math.nan, math.nan, math.nan),
+    ], columns=list(parking.COLUMNS[:10]))
+    out = parking.classify(spec, rows).set_index("run")
+    assert list(out["in_band"]) == [True, False, True, False, True, False]
+    assert list(out["counted"]) == [True, True, False, False, False, False]
+    assert parking.parking_outcome({**spec, "at_least": 0.5, "min_runs": 2}, out,
+                                   complete=False)[0] == "holds"  # 1 of 2
+    empty = parking.classify(spec, rows.iloc[:0])
+    assert parking.parking_outcome({**spec, "at_least": 0.8, "min_runs": 5}, empty,
+                                   complete=True)[0] == "too few failing runs"
 
 
 def _rows(*cells):

@@ -227,7 +227,8 @@ def plot_parking(f: Findings, ax=None):
     """Each diagnosed run's parking distance per action space (one marker per seed: open for
     the seeds the mechanism was stated from, filled for the judged seeds; grey where the run
     passed all four via-points or its space is excluded), with the registered band and the
-    5 cm hit sphere; the title states n."""
+    5 cm hit sphere (a run parked beyond 12 cm is drawn at the top edge as a triangle, with its
+    distance); the title states n."""
     import matplotlib.pyplot as plt
 
     from vicesbook.tasks.path_following import HIT_RADIUS
@@ -239,23 +240,30 @@ def plot_parking(f: Findings, ax=None):
         ax = plt.subplots(figsize=(9, 3.4))[1]
     shown = table[table["episodes"] > 0] if not table.empty else table
     spaces = list(dict.fromkeys(shown["action_space"])) if not shown.empty else []
+    top = 12.0  # cm: the band and the sphere in view; farther parking marked at the edge
     for _, r in shown.iterrows():
         x = spaces.index(r["action_space"]) + 0.08 * (r["seed"] - 2)
         grey = not r["failing"] or r["excluded"]
-        colour = "0.6" if grey else ("tab:blue" if r["role"] == "formed on" else "tab:orange")
-        ax.plot(x, 100 * r["d_park_m"], "o", ms=6, color=colour,
-                mfc="none" if r["role"] == "formed on" else colour)
+        colour = "0.6" if grey or r["role"] == "other" else (
+            "tab:blue" if r["role"] == "formed on" else "tab:orange")
+        y, marker = 100 * r["d_park_m"], "o"
+        if y > top:  # off the axis: drawn at its top edge, with its value
+            ax.annotate(f"{y:.0f}", (x, top), textcoords="offset points", xytext=(4, -9),
+                        fontsize=7, color=colour)
+            y, marker = top, "^"
+        ax.plot(x, y, marker, ms=6, color=colour,
+                mfc="none" if r["role"] == "formed on" else colour, clip_on=False)
     low, high = (100 * float(v) for v in spec["band_m"])
     ax.axhspan(low, high, color="tab:green", alpha=0.12, label=f"registered band {low:g}-{high:g} cm")
     ax.axhline(100 * HIT_RADIUS, color="tab:red", ls="--", lw=1, label="hit sphere 5 cm")
     ax.set_xticks(range(len(spaces)), spaces, rotation=20, fontsize=8)
     ax.set_ylabel("parking distance (cm)")
-    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_ylim(0, top)
     named = lambda key: ", ".join(map(str, spec.get(key, [])))  # noqa: E731
     ax.plot([], [], "o", mfc="none", color="tab:blue",
             label=f"formed on (seeds {named('formed_on_seeds')})")
     ax.plot([], [], "o", color="tab:orange", label=f"judged (seeds {named('judged_seeds')})")
-    ax.plot([], [], "o", color="0.6", label="passed 4/4 or excluded")
+    ax.plot([], [], "o", color="0.6", label="passed 4/4, excluded, or a seed neither formed on nor judged")
     ax.legend(fontsize=7, ncol=2, framealpha=0.8)
     ax.set_title(f"Lineage path following: where each policy parks (n={len(shown)} runs, "
                  f"one marker per seed)", fontsize=11)

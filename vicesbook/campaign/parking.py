@@ -8,9 +8,11 @@ mechanism and judges it only on seeds 2-4, which had not started when it was com
 
 * :func:`hit_trade`: the arithmetic of scoring the first via-point from where a policy parks,
   under a preset's reward: the dense term per step there, the dense term per step once the
-  target has moved on to the second via-point (from the first one's position), the loss per step
-  and how many steps of it the hit bonus repays. Lineage: 21.95 -> 7.15 per step, repaid in 6.8
-  steps; paper_text: 0.048 -> 0.020, repaid in 362 steps.
+  target has moved on to the second via-point (from the first one's centre), the loss per step
+  and how many steps of it the hit bonus repays, net of the dense term the scoring step gives up
+  (lineage pays the bonus instead of the dense term on that step). Lineage: 21.95 -> 7.15 per
+  step, a net bonus of 77.3 repaid in 5.2 steps; paper_text: 0.048 -> 0.020, a bonus of 10
+  repaid in 362 steps.
 * :func:`parking_episodes`: a checkpoint's deterministic episodes on its own task, per episode the
   via-points passed, the closest approach to the next via-point and the parking distance (the
   median distance to the next unpassed via-point over the last ``last_steps`` control steps).
@@ -54,19 +56,24 @@ def parking_path(run_dir: Path, robot: str = "panda") -> Path:
 def hit_trade(settings="lineage", distance: float = 0.055) -> dict:
     """Scoring the first via-point from ``distance`` (m) under ``settings`` (a preset name, a
     :class:`~vicesbook.tasks.settings.PathSettings` or its dict): the dense term per step before
-    (at ``distance`` from the first via-point) and after the hit (at the first via-point, whose
-    target is now the second, ``gap_m`` = 0.2 m away), the loss per step, the hit bonus, and the
-    steps of that loss the bonus repays (``repaid_in_steps``: inf where scoring costs nothing)."""
-    from vicesbook.tasks.path_following import VIA_OFFSETS, dense_reward
+    (at ``distance`` from the first via-point) and after the hit (at the first via-point's
+    centre, whose target is now the second, ``gap_m`` = 0.2 m away; a hit at the sphere's edge
+    on the near side leaves 0.18 m and a little more per step), the loss per step, the hit
+    bonus, ``net_bonus`` (the bonus less the dense term the scoring step gives up, at the
+    sphere's edge: under ``tanh`` the step of a hit earns the bonus instead of the dense term),
+    and the steps of that loss the net bonus repays (``repaid_in_steps``; NaN where scoring
+    loses nothing per step)."""
+    from vicesbook.tasks.path_following import HIT_RADIUS, VIA_OFFSETS, dense_reward
     from vicesbook.tasks.settings import resolve_settings
     st = resolve_settings("path_following", settings)
     gap = float(np.linalg.norm(VIA_OFFSETS[1] - VIA_OFFSETS[0]))
     before, after = float(dense_reward(st, distance)), float(dense_reward(st, gap))
     loss = before - after
+    net = st.hit_bonus - (float(dense_reward(st, HIT_RADIUS)) if st.dense == "tanh" else 0.0)
     return {"settings": st.name, "distance_m": float(distance), "gap_m": gap,
             "dense_before": before, "dense_after": after, "loss_per_step": loss,
-            "hit_bonus": float(st.hit_bonus),
-            "repaid_in_steps": st.hit_bonus / loss if loss > 0 else math.inf}
+            "hit_bonus": float(st.hit_bonus), "net_bonus": net,
+            "repaid_in_steps": net / loss if loss > 0 else math.nan}
 
 
 def parking_episodes(checkpoint: str | Path, episodes: int = 3, seed: int = 10_000,
@@ -75,7 +82,9 @@ def parking_episodes(checkpoint: str | Path, episodes: int = 3, seed: int = 10_0
     ``seed + 1``, ...: the [transfer] evaluation's first starts), one row each: via-points
     passed, success, return and return per step, the closest the tool came to the next unpassed
     via-point (``d_min_m``; 0 once all four are passed) and ``d_park_m``, the median of that
-    distance over the episode's last ``last_steps`` control steps."""
+    distance over the episode's last ``last_steps`` control steps (0 once all four are passed:
+    a run that fails on average but completes some of its episodes can park at 0, against the
+    prediction)."""
     from vicesbook.experiments.evaluate import load_policy
     from vicesbook.experiments.train import check_settings_unchanged
     from vicesbook.rl.workers import EnvSpec
@@ -149,12 +158,12 @@ def parking_table(plan: Plan) -> pd.DataFrame:
     diagnose`` has run it (else NaN), the registered statistic ``d_park_m`` (the median over
     episodes), the median via-points passed, the closest approach and the return per step;
     ``failing`` (evaluation success < 1), ``excluded`` (an excluded space), ``counted`` (judged,
-    failing, not excluded, diagnosed) and ``in_band``."""
+    failing, not excluded, diagnosed) and ``in_band`` (``band_m`` half open: low <= d < high;
+    False where not diagnosed)."""
     spec = parking_spec(plan)
     if spec is None:
         return pd.DataFrame(columns=list(COLUMNS))
     robot = spec.get("robot", "panda")
-    low, high = (float(x) for x in spec["band_m"])
     formed, judged = set(spec["formed_on_seeds"]), set(spec["judged_seeds"])
     rows = []
     for item in _runs(plan, spec):
@@ -172,21 +181,31 @@ def parking_table(plan: Plan) -> pd.DataFrame:
             row.update(episodes=len(ep), n_hit=float(ep["n_hit"].median()),
                        d_min_m=float(ep["d_min_m"].min()), d_park_m=float(ep["d_park_m"].median()),
                        return_per_step=float(ep["return_per_step"].mean()))
-        row["failing"] = success < 1.0
-        row["excluded"] = item.action_space in spec.get("exclude_spaces", [])
-        row["counted"] = bool(role == "judged" and row["failing"] and not row["excluded"]
-                              and row["episodes"] > 0)
-        row["in_band"] = bool(low <= row["d_park_m"] < high)  # NaN compares False
         rows.append(row)
-    return pd.DataFrame(rows, columns=list(COLUMNS))
+    return classify(spec, pd.DataFrame(rows, columns=list(COLUMNS[:10])))
+
+
+def classify(spec: dict, rows: pd.DataFrame) -> pd.DataFrame:
+    """``rows`` (the first ten :data:`COLUMNS`) with the rule's columns: ``failing``,
+    ``excluded``, ``counted`` and ``in_band`` (see :func:`parking_table`)."""
+    low, high = (float(x) for x in spec["band_m"])
+    out = rows.copy()
+    out["failing"] = out["eval_success"] < 1.0
+    out["excluded"] = out["action_space"].isin(spec.get("exclude_spaces", []))
+    out["counted"] = ((out["role"] == "judged") & out["failing"] & ~out["excluded"]
+                      & (out["episodes"] > 0))
+    d = out["d_park_m"].astype(float)
+    out["in_band"] = (d >= low) & (d < high)  # NaN compares False
+    return out[list(COLUMNS)]
 
 
 def parking_outcome(spec: dict, table: pd.DataFrame, complete: bool) -> tuple[str, str]:
     """The registered rule on ``table`` (:func:`parking_table`): ``holds``, ``does not hold`` or
     ``too few failing runs``, with the counts; ``complete``: every run of the judged seeds is
     finished, evaluated and diagnosed (otherwise the outcome reads "so far")."""
-    counted = table[table["counted"]]
-    n, k = len(counted), int(counted["in_band"].sum())
+    counted = table[table["counted"].astype(bool)] if not table.empty else table
+    n = len(counted)
+    k = int(counted["in_band"].astype(bool).sum()) if n else 0
     low, high = (100 * float(x) for x in spec["band_m"])
     counts = (f"{k} of {n} judged failing runs park within {low:g}-{high:g} cm of their next "
               f"via-point (rule: at least {float(spec['at_least']):.0%}, with at least "
@@ -219,13 +238,14 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
              f"{', '.join(map(str, spec['claims']))}. A mechanism, not a verdict: the causal "
              f"test is arm C's `sens_path_reward`.", "",
              "The trade at the first via-point, from 5.5 cm (the dense term per step before "
-             "and after scoring it, and the steps of that loss the hit bonus repays):", "",
+             "and after scoring it, from the point's centre; the hit bonus net of the dense "
+             "term the scoring step gives up; the steps of that loss it repays):", "",
              "| settings | dense at 5.5 cm | dense after the hit (0.2 m to the next) | loss per "
-             "step | hit bonus | repaid in |", "|---|---|---|---|---|---|"]
+             "step | hit bonus (net) | repaid in |", "|---|---|---|---|---|---|"]
     for name in ("paper_text", "lineage"):
         t = hit_trade(name, 0.055)
         lines.append(f"| {name} | {t['dense_before']:.3g} | {t['dense_after']:.3g} | "
-                     f"{t['loss_per_step']:.3g} | {t['hit_bonus']:g} | "
+                     f"{t['loss_per_step']:.3g} | {t['hit_bonus']:g} ({t['net_bonus']:.3g}) | "
                      f"{t['repaid_in_steps']:.3g} steps |")
     lines.append("")
     if table.empty:
@@ -234,7 +254,8 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
     lines += [f"Parking distance (cm: the median over {spec['episodes']} deterministic "
               f"{spec.get('robot', 'panda')} episodes of the median distance to the next "
               f"unpassed via-point over the last {spec['last_steps']} steps; via-points passed "
-              f"in brackets; * formed on, the rest judged; excluded: "
+              f"in brackets; * formed on, + neither formed on nor judged, the rest judged; "
+              f"excluded: "
               f"{', '.join(spec.get('exclude_spaces', [])) or 'none'}):", "",
               "| space | " + " | ".join(f"s{s}" for s in sorted(table["seed"].unique())) + " |",
               "|---" * (1 + table["seed"].nunique()) + "|"]
@@ -248,7 +269,7 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
                 continue
             r = r.iloc[0]
             cells.append(f"{100 * r['d_park_m']:.1f} ({r['n_hit']:g})"
-                         + ("*" if r["role"] == "formed on" else ""))
+                         + {"formed on": "*", "other": "+"}.get(r["role"], ""))
         lines.append(f"| {space} | " + " | ".join(cells) + " |")
     outcome, counts = parking_outcome(spec, table, judged_complete(plan, spec, table))
     lines += ["", f"Outcome on the judged seeds: **{outcome}**: {counts}."]
