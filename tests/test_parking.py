@@ -123,6 +123,12 @@ prediction = "a test"
     assert any(line.startswith("| ee_medium |") for line in lines)
     assert any("Outcome on the judged seeds" in line for line in lines)
 
+    # a tool that reads one task's policies names the task it got and the one it reads
+    from vicesbook.experiments import sim_to_real
+    with pytest.raises(ValueError, match="cannot run the sim-to-real protocol on .*s0.checkpoint"
+                       ".pt: it was trained on 'path_following', and this reads 'wiping'"):
+        sim_to_real.protocol(run / "checkpoint.pt", trials=1)
+
 
 def test_only_judged_failing_diagnosed_runs_of_included_spaces_count_and_the_band_is_half_open():
     spec = {"band_m": [0.05, 0.07], "exclude_spaces": ["joint_torque"]}

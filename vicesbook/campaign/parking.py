@@ -85,18 +85,11 @@ def parking_episodes(checkpoint: str | Path, episodes: int = 3, seed: int = 10_0
     distance over the episode's last ``last_steps`` control steps (0 once all four are passed:
     a run that fails on average but completes some of its episodes can park at 0, against the
     prediction)."""
-    from vicesbook.experiments.evaluate import load_policy
-    from vicesbook.experiments.train import check_settings_unchanged
+    from vicesbook.experiments.evaluate import load_run_policy
     from vicesbook.rl.workers import EnvSpec
     if episodes < 1 or last_steps < 1:
         raise ValueError(f"episodes and last_steps must be >= 1, got {episodes} and {last_steps}")
-    policy = load_policy(checkpoint)
-    spec = dict(policy.env_spec)
-    if spec["task"] != "path_following":
-        raise ValueError(f"the parking diagnostic reads path-following policies; "
-                         f"{checkpoint} was trained on {spec['task']!r}")
-    check_settings_unchanged(Path(checkpoint).parent, spec["task"], spec.get("options", {}),
-                             "parking")
+    policy, spec = load_run_policy(checkpoint, "run the parking diagnostic on", "path_following")
     spec["robot"] = robot or spec["robot"]
     env_spec = EnvSpec(**spec)
     rows = []

@@ -29,6 +29,27 @@ def load_policy(checkpoint: str | Path | dict) -> Policy:
     return Policy.from_checkpoint(load_checkpoint(checkpoint), str(checkpoint))
 
 
+def load_run_policy(checkpoint: str | Path | dict, what: str, task: str | None = None,
+                    check_settings: bool = True) -> tuple[Policy, dict]:
+    """The policy of a run's ``checkpoint`` and a copy of its environment spec (task, robot,
+    action space, options), ready to edit, for a tool that will ``what`` it ("evaluate", "run
+    the sim-to-real protocol on", ...). ``task``: the task the tool reads; a checkpoint trained
+    on another is an error naming both. ``check_settings``: refuse a checkpoint file whose run's
+    task settings changed since it was trained (:func:`~vicesbook.experiments.train.
+    check_settings_unchanged`); pass ``False`` where the caller sets the settings itself. An
+    already loaded checkpoint dict has no run folder to check against."""
+    policy = load_policy(checkpoint)
+    spec = dict(policy.env_spec)
+    if task is not None and spec["task"] != task:
+        source = "a loaded checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)
+        raise ValueError(f"cannot {what} {source}: it was trained on {spec['task']!r}, and this "
+                         f"reads {task!r} policies")
+    if check_settings and not isinstance(checkpoint, dict):
+        check_settings_unchanged(Path(checkpoint).parent, spec["task"],
+                                 spec.get("options") or {}, what)
+    return policy, spec
+
+
 def _trace_row(env, episode: int, step: int, action: np.ndarray, ts) -> dict:
     """One control step of an episode: the decoded action (physical values per field and axis),
     the task-frame tool position, the task's progress and the step's reward and peak force."""
@@ -95,16 +116,13 @@ def evaluate(checkpoint: str | Path, robot: str | None = None, episodes: int = 2
     if int(video_every) != video_every or video_every < 1:
         raise ValueError(f"video_every must be a positive whole number of steps, got "
                          f"{video_every!r}")
-    policy = load_policy(checkpoint)
-    spec = dict(policy.env_spec)
+    policy, spec = load_run_policy(checkpoint, "evaluate",
+                                   check_settings=not (task_options or {}).get("settings"))
     if action_space is not None and action_space != spec["action_space"]:
         raise ValueError(f"checkpoint was trained in action space {spec['action_space']!r}; "
                          f"it cannot be evaluated in {action_space!r}")
     trained_on = spec["robot"]
     spec["robot"] = robot or trained_on
-    if not (task_options or {}).get("settings"):  # the run's own settings: as recorded?
-        check_settings_unchanged(Path(checkpoint).parent, spec["task"], spec.get("options", {}),
-                                 "evaluate")
     if task_options:
         spec["options"] = {**spec.get("options", {}), **task_options}
     env_spec = EnvSpec(**spec)

@@ -125,20 +125,12 @@ def protocol(checkpoint: str | Path | dict, trials: int = TRIALS, seed: int = 0,
     The policy runs its mean action (deterministic), as :func:`vicesbook.experiments.evaluate.
     evaluate` does.
     """
-    from vicesbook.experiments.evaluate import load_policy
+    from vicesbook.experiments.evaluate import load_run_policy
     from vicesbook.tasks import make
 
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
-    policy = load_policy(checkpoint)
-    spec = dict(policy.env_spec)
-    if spec["task"] != "wiping":
-        raise ValueError(f"the sim-to-real protocol is the wiping task's; the checkpoint was "
-                         f"trained on {spec['task']!r}")
-    if isinstance(checkpoint, (str, Path)):  # the run's own settings, as recorded?
-        from vicesbook.experiments.train import check_settings_unchanged
-        check_settings_unchanged(Path(checkpoint).parent, "wiping", spec.get("options") or {},
-                                 "run the sim-to-real protocol on")
+    policy, spec = load_run_policy(checkpoint, "run the sim-to-real protocol on", "wiping")
     options = dict(spec.get("options") or {})
     options.update(start_noise=0.0, start_offset=(0.0, 0.0), table_drop=float(table_drop),
                    table_friction=float(table_friction))
