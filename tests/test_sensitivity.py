@@ -9,9 +9,9 @@ import pytest
 
 from vicesbook.campaign.plan import load_plan, plan_path, training_items
 from vicesbook.campaign.scheduler import run_campaign
-from vicesbook.campaign.sensitivity import (claim_spaces, examined, reading, report_lines,
-                                            sensitivity_findings, summary_lines, summary_table,
-                                            turn_state, turned_by)
+from vicesbook.campaign.sensitivity import (claim_left, claim_spaces, examined, reading,
+                                            report_lines, sensitivity_findings, summary_lines,
+                                            summary_table, turn_state, turned_by)
 from vicesbook.campaign.state import item_state
 from vicesbook.campaign.status import status_table
 from vicesbook.tasks.settings import PRESETS, resolve_settings
@@ -160,12 +160,15 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     state, why = item_state(plan, sens["vices"])
     assert state == "blocked"
     assert "waits until 'A' and 'B' are settled for claims 1, 2 (16 runs or evaluations left" in why
+    # claim 1 reads vices: a run and its evaluation per column and seed are to come
+    assert claim_left(plan, 1) == 8
     # column A: both spaces succeed; column B: vices fails (claim 1 turns), ee_low succeeds
     _settle(plan, "phase1", "vices", [[0.9, 1.0], [1.0, 0.95]])
     _settle(plan, "phase1", "ee_low", [[1.0, 1.0], [0.9, 1.0]])
     _settle(plan, "other", "ee_low", [[1.0, 0.95], [1.0, 1.0]])
     table = status_table(plan).set_index("item")
     assert table.loc["sens_a/toy_early_end/vices/s0", "state"] == "blocked"
+    assert (claim_left(plan, 1), claim_left(plan, 2)) == (4, 0)  # B's vices runs, evaluations
     # it waits for the last of the missing items, in plan order
     assert table.loc["sens_a/toy_early_end/vices/s0", "after"] == \
         "eval:other/toy_early_end/vices/s1:panda"
@@ -256,6 +259,19 @@ def test_the_reading_of_a_claim_under_both_presets():
         "lineage insufficient data")
     assert reading("inconclusive", "insufficient data", base_fails=True) == \
         "open: paper_text inconclusive, lineage insufficient data"
+    # with the runs still to come counted: a reading on the seeds in so far says how many
+    assert reading("not reproduced", "not reproduced", left=12) == \
+        "not reproduced under either preset (so far: 12 runs or evaluations to come)"
+    assert reading("inconclusive", "not reproduced", left=3) == \
+        "open (3 runs or evaluations to come): paper_text inconclusive, lineage not reproduced"
+    assert reading("not reproduced", "not reproduced", left=0) == \
+        "not reproduced under either preset"
+    # and once none are, what fits no reading is each preset's final verdict
+    assert reading("inconclusive", "not reproduced", left=0) == (
+        "settled: paper_text's seeds cannot tell (inconclusive); not reproduced under lineage")
+    assert reading("insufficient data", "reproduced", base_fails=True, left=0) == (
+        "settled: paper_text has too few seeds a space (insufficient data; a condition "
+        "fails); reproduced under lineage")
 
 
 def test_a_claim_turns_on_its_verdict_or_on_one_condition():

@@ -170,8 +170,11 @@ def takeaway(f: Findings) -> pd.DataFrame:
     * reproduced: the revised rule reproduces it under both presets;
     * reproduced only under the authors' settings: under lineage and not paper_text (arm C's
       add-one runs name the field group that turns it);
-    * not reproduced under either;
-    * open: a column lacks seeds or its seeds cannot tell (inconclusive)."""
+    * not reproduced under either (or reproduced only under paper_text);
+    * open, with the runs and evaluations the claim reads that are to come (a reading with
+      runs to come gives their number too);
+    * settled, once none are to come and none of the above fits: each preset's final verdict
+      (inconclusive: its seeds cannot tell)."""
     table = sensitivity.summary_table(f.plan, f.registered, f.revised, f.sensitivity)
     keep = ["claim", "tranche 1 (registered)", "reading", "arm C: turned by"]
     return table[keep].rename(columns={"arm C: turned by": "turned by (arm C)"}

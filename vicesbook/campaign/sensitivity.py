@@ -354,33 +354,75 @@ def turned_by(table: pd.DataFrame | None, claim: int) -> str:
         else "none"
 
 
+def claim_left(plan: Plan, claim_id: int) -> int:
+    """How many runs and evaluations that claim ``claim_id`` reads, under either compared
+    column, are still to come: the work items (:func:`_missing_item`) of its missing files that
+    are neither done nor skipped. 0: the claim's verdicts under both presets are final (a
+    skipped run, such as a phase 2 whose phase 1 never learned, never writes its files; a done
+    Panda evaluation from before the trace was recorded never will either)."""
+    from vicesbook.campaign.plan import work_items
+    from vicesbook.campaign.state import item_state
+    missing = missing_runs(plan, _claims(plan, [claim_id]))
+    if not missing:
+        return 0
+    items = {it.id: it for it in work_items(plan)}
+    ids = dict.fromkeys(_missing_item(path) for path in missing)
+    return sum(1 for i in ids if i in items
+               and item_state(plan, items[i])[0] not in ("done", "skipped"))
+
+
+def _verdict_phrase(name: str, verdict: str, fails: bool) -> str:
+    """One column's verdict, as a final reading says it."""
+    if verdict == "reproduced":
+        return f"reproduced under {name}"
+    if verdict == "not reproduced":
+        return f"not reproduced under {name}"
+    if verdict == "inconclusive":
+        return f"{name}'s seeds cannot tell (inconclusive)"
+    if verdict == "insufficient data":
+        return f"{name} has too few seeds a space (insufficient data" + (
+            "; a condition fails)" if fails else ")")
+    return f"{name}: {verdict}"
+
+
 def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
-            other_fails: bool = False) -> str:
+            other_fails: bool = False, left: int | None = None) -> str:
     """One line a reader takes away from a claim's verdicts under the two presets (``base``:
     paper_text on all its seeds, ``other``: lineage) and arm C's answer. ``*_fails``: that
     column has a condition that fails; the registered rule reads "insufficient data" before
     "fails" (a space with too few seeds), and the line says so: once every seed of the
     column is in, such a claim cannot read reproduced there (a best-seed condition, or one on
-    a space whose seeds all skipped phase 2, can still turn while seeds are missing)."""
+    a space whose seeds all skipped phase 2, can still turn while seeds are missing).
+    ``left``: the runs and evaluations of the claim still to come (:func:`claim_left`; None:
+    not counted). While any are, a reading is marked as one on the seeds in so far; once none
+    are, a claim that fits none of the readings below is said as each column's final verdict
+    (an inconclusive column: its seeds cannot tell)."""
+    pending = f"{left} runs or evaluations to come" if left else ""
     if base == "reproduced" and other == "reproduced":
-        return "reproduced under both presets"
-    if other == "reproduced" and base == "not reproduced":
+        line = "reproduced under both presets"
+    elif other == "reproduced" and base == "not reproduced":
         if turned == "none":
             why = "no single field group turns it"
         elif turned in ("-", "add-one runs not finished"):
             why = "arm C's add-one runs name the field group"
         else:
             why = f"the field group that turns it is {turned}"
-        return f"reproduced only under the authors' settings: {why}"
-    if base == "not reproduced" and other == "not reproduced":
-        return "not reproduced under either preset"
-    if base == "reproduced" and other == "not reproduced":
-        return "reproduced only under paper_text"
-    def open_part(name, verdict, fails):
-        return f"{name} {verdict}" + (" (a condition fails on the seeds in so far)" if fails and
-                                       verdict == "insufficient data" else "")
-    return (f"open: {open_part('paper_text', base, base_fails)}, "
-            f"{open_part('lineage', other, other_fails)}")
+        line = f"reproduced only under the authors' settings: {why}"
+    elif base == "not reproduced" and other == "not reproduced":
+        line = "not reproduced under either preset"
+    elif base == "reproduced" and other == "not reproduced":
+        line = "reproduced only under paper_text"
+    elif left == 0:
+        return "settled: " + "; ".join([_verdict_phrase("paper_text", base, base_fails),
+                                        _verdict_phrase("lineage", other, other_fails)])
+    else:
+        def open_part(name, verdict, fails):
+            return f"{name} {verdict}" + (" (a condition fails on the seeds in so far)"
+                                          if fails and verdict == "insufficient data" else "")
+        head = f"open ({pending})" if pending else "open"
+        return (f"{head}: {open_part('paper_text', base, base_fails)}, "
+                f"{open_part('lineage', other, other_fails)}")
+    return f"{line} (so far: {pending})" if pending else line
 
 
 def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
@@ -406,7 +448,7 @@ def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
         row["arm C: turned by"] = turned_by(table, cid)
         row["reading"] = reading(by_col.get(base, "-"), by_col.get(other, "-"),
                                  row["arm C: turned by"], fails.get(base, False),
-                                 fails.get(other, False))
+                                 fails.get(other, False), claim_left(plan, cid))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -420,8 +462,11 @@ def summary_lines(summary: pd.DataFrame) -> list[str]:
              "Per claim: tranche 1's registered verdict, the revised rule's verdict on each "
              "tranche-2 column, the field group arm C names where the presets disagree, and a "
              "one-line reading (reproduced under both presets; reproduced only under the "
-             "authors' settings, with the field group; not reproduced under either; or open "
-             "while a column lacks seeds or its seeds cannot tell).", "",
+             "authors' settings, with the field group; not reproduced under either; "
+             "reproduced only under paper_text; or open while runs or evaluations the claim "
+             "reads are to come, with their number). A reading with runs to come says so; "
+             "once none are, a claim that fits none of these is *settled* with each preset's "
+             "final verdict (inconclusive: five seeds cannot tell).", "",
              "| claim | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for _, r in summary.iterrows():
         lines.append(f"| {r['claim']} | " + " | ".join(str(r[c]) for c in cols) + " |")
@@ -432,4 +477,4 @@ register_gate("turns", turn_state, turn_prerequisite, forget_file_state)
 
 __all__ = ["design", "claim_spaces", "missing_runs", "forget_file_state", "examined", "turns",
            "turn_state", "turn_prerequisite", "sensitivity_findings", "report_lines",
-           "turned_by", "reading", "summary_table", "summary_lines"]
+           "turned_by", "claim_left", "reading", "summary_table", "summary_lines"]
