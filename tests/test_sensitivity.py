@@ -208,12 +208,12 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     assert summary.to_dict("records") == [
         {"claim": 1, "task": "toy_early_end", "tranche 1 (registered)": "not reproduced",
          "A": "reproduced", "B": "not reproduced", "arm C: turned by": "add-one runs not finished",
-         "reading": "reproduced only under paper_text"},
+         "to come": 0, "reading": "reproduced only under paper_text"},
         {"claim": 2, "task": "toy_early_end", "tranche 1 (registered)": "reproduced",
-         "A": "reproduced", "B": "reproduced", "arm C: turned by": "-",
+         "A": "reproduced", "B": "reproduced", "arm C: turned by": "-", "to come": 0,
          "reading": "reproduced under both presets"}]
     assert "| 1 | toy_early_end | not reproduced | reproduced | not reproduced | add-one runs " \
-        "not finished | reproduced only under paper_text |" in summary_lines(summary)
+        "not finished | 0 | reproduced only under paper_text |" in summary_lines(summary)
     # the add-one run's own value (real PPO on a task whose every episode succeeds)
     assert row["values"] == "eval_success (panda): vices 1 n=1 (s0 1)"
     text = "\n".join(report_lines(plan, table.reset_index()))
@@ -261,9 +261,9 @@ def test_the_reading_of_a_claim_under_both_presets():
         "open: paper_text inconclusive, lineage insufficient data"
     # with the runs still to come counted: a reading on the seeds in so far says how many
     assert reading("not reproduced", "not reproduced", left=12) == \
-        "not reproduced under either preset (so far: 12 runs or evaluations to come)"
+        "not reproduced under either preset (so far)"
     assert reading("inconclusive", "not reproduced", left=3) == \
-        "open (3 runs or evaluations to come): paper_text inconclusive, lineage not reproduced"
+        "open: paper_text inconclusive, lineage not reproduced"
     assert reading("not reproduced", "not reproduced", left=0) == \
         "not reproduced under either preset"
     # and once none are, what fits no reading is each preset's final verdict

@@ -176,7 +176,7 @@ def takeaway(f: Findings) -> pd.DataFrame:
     * settled, once none are to come and none of the above fits: each preset's final verdict
       (inconclusive: its seeds cannot tell)."""
     table = sensitivity.summary_table(f.plan, f.registered, f.revised, f.sensitivity)
-    keep = ["claim", "tranche 1 (registered)", "reading", "arm C: turned by"]
+    keep = ["claim", "tranche 1 (registered)", "reading", "arm C: turned by", "to come"]
     return table[keep].rename(columns={"arm C: turned by": "turned by (arm C)"}
                               ).set_index("claim")
 

@@ -397,7 +397,6 @@ def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
     not counted). While any are, a reading is marked as one on the seeds in so far; once none
     are, a claim that fits none of the readings below is said as each column's final verdict
     (an inconclusive column: its seeds cannot tell)."""
-    pending = f"{left} runs or evaluations to come" if left else ""
     if base == "reproduced" and other == "reproduced":
         line = "reproduced under both presets"
     elif other == "reproduced" and base == "not reproduced":
@@ -419,16 +418,16 @@ def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
         def open_part(name, verdict, fails):
             return f"{name} {verdict}" + (" (a condition fails on the seeds in so far)"
                                           if fails and verdict == "insufficient data" else "")
-        head = f"open ({pending})" if pending else "open"
-        return (f"{head}: {open_part('paper_text', base, base_fails)}, "
+        return (f"open: {open_part('paper_text', base, base_fails)}, "
                 f"{open_part('lineage', other, other_fails)}")
-    return f"{line} (so far: {pending})" if pending else line
+    return f"{line} (so far)" if left else line
 
 
 def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
                   table: pd.DataFrame | None) -> pd.DataFrame:
     """One row per claim: tranche 1's registered verdict, the revised verdict on every
-    tranche-2 column, arm C's answer and the reading (:func:`reading`), the table a reader
+    tranche-2 column, arm C's answer, the runs and evaluations still to come
+    (:func:`claim_left`) and the reading (:func:`reading`), the table a reader
     takes away (``tranche2_summary.csv``, findings.md's "at a glance")."""
     if registered is None or registered.empty:
         return pd.DataFrame()
@@ -446,9 +445,10 @@ def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
         for n in names:
             row[n] = by_col.get(n, "-")
         row["arm C: turned by"] = turned_by(table, cid)
+        row["to come"] = claim_left(plan, cid)
         row["reading"] = reading(by_col.get(base, "-"), by_col.get(other, "-"),
                                  row["arm C: turned by"], fails.get(base, False),
-                                 fails.get(other, False), claim_left(plan, cid))
+                                 fails.get(other, False), row["to come"])
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -464,9 +464,10 @@ def summary_lines(summary: pd.DataFrame) -> list[str]:
              "one-line reading (reproduced under both presets; reproduced only under the "
              "authors' settings, with the field group; not reproduced under either; "
              "reproduced only under paper_text; or open while runs or evaluations the claim "
-             "reads are to come, with their number). A reading with runs to come says so; "
-             "once none are, a claim that fits none of these is *settled* with each preset's "
-             "final verdict (inconclusive: five seeds cannot tell).", "",
+             "reads are to come). *to come*: how many, under either preset, are neither done "
+             "nor skipped; a reading with some to come says *so far*. Once none are, a claim "
+             "that fits none of these readings is *settled* with each preset's final verdict "
+             "(inconclusive: five seeds cannot tell).", "",
              "| claim | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for _, r in summary.iterrows():
         lines.append(f"| {r['claim']} | " + " | ".join(str(r[c]) for c in cols) + " |")
