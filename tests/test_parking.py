@@ -112,8 +112,12 @@ prediction = "a test"
     assert (episodes.loc[episodes["n_hit"] == 0, "d_min_m"] >= HIT_RADIUS).all()
     assert episodes["code_version"].notna().all() and (episodes["last_steps"] == 50).all()
 
-    assert execute_item(plan, "eval:phase1/path_following/ee_medium/s1:panda") == "done"
-    assert parking.run_parking(plan, show_progress=False) == 1
+    # campaign run evaluates seed 1 and diagnoses it, before it writes the tables
+    from vicesbook.__main__ import main
+    assert main(["campaign", "run", "--hours", "0.05", "--plan", str(plan.root / "plan.toml"),
+                 "--allow-dirty"]) == 0
+    assert parking.parking_path(run.parent / "s1").exists()
+    assert parking.run_parking(plan, show_progress=False) == 0
     table = parking.parking_table(plan)
     assert list(table["role"]) == ["formed on", "judged"]
     assert not table.loc[0, "counted"]  # the seed it was formed on never counts

@@ -57,7 +57,7 @@ The modules, each on the ones above it:
   :mod:`~vicesbook.campaign.reanalysis`: the evaluation-only re-analyses of tranche 1;
   :mod:`~vicesbook.campaign.sensitivity`: arm C, which task setting turns a verdict;
   :mod:`~vicesbook.campaign.parking`: the registered parking diagnostic of the lineage
-  path-following runs (``campaign diagnose``);
+  path-following runs (``campaign diagnose``; ``campaign run`` runs it after its items);
 * :mod:`~vicesbook.campaign.report`: ``findings.md`` (:func:`findings_report`);
 * :mod:`~vicesbook.campaign.regenerate`: :func:`regenerate_tables` (``campaign tables``);
 * :mod:`~vicesbook.campaign.cli`: ``python -m vicesbook campaign ...``;

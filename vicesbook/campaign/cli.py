@@ -41,7 +41,8 @@ def add_arguments(sub) -> None:
                    help="reanalyse: the evaluation-only re-analyses of tranche 1 (see "
                         "vicesbook.campaign.reanalysis), then the tables; diagnose: the "
                         "registered parking diagnostic of the lineage path-following runs (see "
-                        "vicesbook.campaign.parking), then the tables")
+                        "vicesbook.campaign.parking), then the tables; run does it too, after "
+                        "its items and before the tables")
     c.add_argument("item", nargs="?", help="(item) the work item id")
     c.add_argument("--plan", default=None, help="plan file (default data/campaign/plan.toml)")
     c.add_argument("--root", default=None, help="results folder (default: the plan's folder)")
@@ -114,7 +115,10 @@ def main(args) -> int:
     table = run_campaign(args.hours, args.parallel, args.backend, plan, args.retry_failed,
                          args.ray_address, ray_prefer=args.ray_prefer,
                          snapshot_seconds=args.snapshot_seconds)
+    from vicesbook.campaign.parking import parking_spec, run_parking
     from vicesbook.campaign.regenerate import regenerate_tables
+    if parking_spec(plan):  # the registered diagnostic of each newly evaluated run, once
+        print(f"parking diagnostic: {run_parking(plan)} run(s) diagnosed")
     regenerate_tables(plan)  # run, then tables
     print(format_status(table, args.parallel,
                         plan.data.get("order", {}).get("evaluations_first", True)))

@@ -16,9 +16,10 @@ mechanism and judges it only on seeds 2-4, which had not started when it was com
 * :func:`parking_episodes`: a checkpoint's deterministic episodes on its own task, per episode the
   via-points passed, the closest approach to the next via-point and the parking distance (the
   median distance to the next unpassed via-point over the last ``last_steps`` control steps).
-* :func:`run_parking` (``campaign diagnose``): :func:`parking_episodes` for every finished and
-  evaluated run of the registered phase and task, written as ``parking_<robot>.csv`` in the run's
-  folder (resumable: a run already written is skipped).
+* :func:`run_parking` (``campaign diagnose``, and ``campaign run`` after its items):
+  :func:`parking_episodes` for every finished and evaluated run of the registered phase and
+  task, written as ``parking_<robot>.csv`` in the run's folder (resumable: a run already
+  written is skipped).
 * :func:`parking_table`, :func:`parking_outcome`, :func:`report_lines`: per run, the registered
   statistic and whether the rule counts it; the rule's outcome on the judged seeds; the section
   of ``findings.md``.
