@@ -9,8 +9,8 @@ import pytest
 
 from vicesbook.campaign.plan import load_plan, plan_path, training_items
 from vicesbook.campaign.scheduler import run_campaign
-from vicesbook.campaign.sensitivity import (claim_left, claim_spaces, examined, reading,
-                                            report_lines, sensitivity_findings, summary_lines,
+from vicesbook.campaign.sensitivity import (claim_left, claim_spaces, examined, missing_runs,
+                                            reading, report_lines, sensitivity_findings, summary_lines,
                                             summary_table, turn_state, turned_by)
 from vicesbook.campaign.state import item_state
 from vicesbook.campaign.status import status_table
@@ -223,6 +223,49 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     assert "### Claim 2 (toy_early_end): not examined (it does not turn)" in text
 
 
+def test_a_plan_that_compares_no_columns_counts_nothing_to_come(tmp_path):
+    body = TOY[:TOY.index("[tranche2.sensitivity]")]  # tranche-2 claims, no arm C, no compare
+    (tmp_path / "plan.toml").write_text(body)
+    plan = load_plan(tmp_path / "plan.toml")
+    from vicesbook.campaign.revised import revised_findings
+    from vicesbook.campaign.sensitivity import claims_left
+    assert claims_left(plan) is None
+    registered = pd.DataFrame({"claim": [1, 2], "task": "toy_early_end",
+                               "verdict": ["not reproduced", "reproduced"]})
+    summary = summary_table(plan, registered, revised_findings(plan)[0], None)
+    assert list(summary["to come"]) == ["-", "-"]
+    # no compared columns: no reading either, and no count to make one "so far" or "settled"
+    assert list(summary["reading"]) == ["open: paper_text -, lineage -"] * 2
+
+
+def test_a_phase_2_change_waits_for_the_phase_it_continues_too(tmp_path):
+    body = TOY.replace("[tranche2.sensitivity]", """[phase2]
+from = "phase1"
+tasks = ["toy_early_end"]
+action_spaces = ["vices"]
+steps = 200
+profile = "paper"
+[[tranche2.claims]]
+id = 3
+task = "toy_early_end"
+phase = "phase2"
+rule = "phase 2 keeps vices' success"
+[[tranche2.claims.conditions]]
+kind = "above"
+statistic = "success_change"
+value = -0.05
+spaces = ["vices"]
+[tranche2.sensitivity]""").replace('phases = { phase1 = "other" }',
+                                   'phases = { phase1 = "other", phase2 = "phase2" }')
+    (tmp_path / "plan.toml").write_text(body)
+    plan = load_plan(tmp_path / "plan.toml")
+    missing = missing_runs(plan, [c for c in plan.data["tranche2"]["claims"] if c["id"] == 3])
+    # phase 2's own runs and evaluations, and the Panda evaluations of the runs it continues
+    assert "phase1/toy_early_end/vices/s0/eval_panda.csv" in missing
+    assert "phase1/toy_early_end/vices/s0/done.json" not in missing
+    assert "phase2/toy_early_end/vices/s1/done.json" in missing
+
+
 def test_a_turns_gate_names_claims_it_can_judge(tmp_path):
     # a claim of another task, or a gate that names a proof run too
     bad = {"another task": TOY.replace('task = "toy_early_end"\nphase = "phase1"\nrule = "ee_low',
@@ -270,7 +313,7 @@ def test_the_reading_of_a_claim_under_both_presets():
     assert reading("inconclusive", "not reproduced", left=0) == (
         "settled: paper_text's seeds cannot tell (inconclusive); not reproduced under lineage")
     assert reading("insufficient data", "reproduced", base_fails=True, left=0) == (
-        "settled: paper_text has too few seeds a space (insufficient data; a condition "
+        "settled: paper_text has too few seeds in a space (insufficient data; a condition "
         "fails); reproduced under lineage")
 
 

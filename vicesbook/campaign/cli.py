@@ -84,10 +84,12 @@ def main(args) -> int:
     if args.action == "findings":
         from vicesbook.campaign.findings import _Data, ablation, findings
         from vicesbook.campaign.report import findings_report, later_sections
+        from vicesbook.campaign.sensitivity import claims_left
+        to_come = claims_left(plan) if "tranche2" in plan.data else None  # before the runs
         data = _Data(plan)
         claims, values = findings(plan, data)
         print(findings_report(plan, claims, values, ablation(plan, data),
-                              later_sections(plan, data, claims)[0]), end="")
+                              later_sections(plan, data, claims, to_come)[0]), end="")
         return 0
     if args.action == "reanalyse":
         from vicesbook.campaign.reanalysis import run_sawyer_variants
@@ -117,8 +119,12 @@ def main(args) -> int:
                          snapshot_seconds=args.snapshot_seconds)
     from vicesbook.campaign.parking import parking_spec, run_parking
     from vicesbook.campaign.regenerate import regenerate_tables
-    if parking_spec(plan):  # the registered diagnostic of each newly evaluated run, once
-        print(f"parking diagnostic: {run_parking(plan)} run(s) diagnosed")
+    if parking_spec(plan):  # every evaluated run not diagnosed yet, once (after the deadline)
+        try:
+            print(f"parking diagnostic: {run_parking(plan)} run(s) diagnosed")
+        except Exception as error:  # the tables come first: `campaign diagnose` retries it
+            print(f"parking diagnostic failed ({type(error).__name__}: {error}); the tables "
+                  f"are written without it; rerun it with `campaign diagnose`")
     regenerate_tables(plan)  # run, then tables
     print(format_status(table, args.parallel,
                         plan.data.get("order", {}).get("evaluations_first", True)))

@@ -63,9 +63,11 @@ def load_findings(root: str | Path | None = None) -> Findings:
     if any(v is None for k, v in read.items() if k not in optional):
         from vicesbook.campaign.findings import _Data, findings
         from vicesbook.campaign.report import later_sections
+        from vicesbook.campaign.sensitivity import claims_left
+        to_come = claims_left(plan) if "tranche2" in plan.data else None  # before the runs
         data = _Data(plan)
         claims, values = findings(plan, data)
-        _, later = later_sections(plan, data, claims)
+        _, later = later_sections(plan, data, claims, to_come)
         read = {"findings": claims, "findings_values": values, **later}
     return Findings(plan, read["findings"], read["findings_values"], read["tranche2_findings"],
                     read["tranche2_values"], read["reanalysis"], read["reanalysis_verdicts"],
@@ -171,11 +173,17 @@ def takeaway(f: Findings) -> pd.DataFrame:
     * reproduced only under the authors' settings: under lineage and not paper_text (arm C's
       add-one runs name the field group that turns it);
     * not reproduced under either (or reproduced only under paper_text);
-    * open, with the runs and evaluations the claim reads that are to come (a reading with
-      runs to come gives their number too);
+    * open, while runs or evaluations the claim reads are to come (their number: the column
+      ``to come``; a reading above with some to come says "so far");
     * settled, once none are to come and none of the above fits: each preset's final verdict
-      (inconclusive: its seeds cannot tell)."""
-    table = sensitivity.summary_table(f.plan, f.registered, f.revised, f.sensitivity)
+      (inconclusive: its seeds cannot tell).
+
+    Read from ``tranche2_summary.csv`` as ``campaign tables`` wrote it, with the verdicts it
+    read; computed from ``f``'s tables where it is missing."""
+    path = f.plan.root / "tranche2_summary.csv"
+    table = pd.read_csv(path) if path.exists() and path.stat().st_size else None
+    if table is None or "to come" not in table:
+        table = sensitivity.summary_table(f.plan, f.registered, f.revised, f.sensitivity)
     keep = ["claim", "tranche 1 (registered)", "reading", "arm C: turned by", "to come"]
     return table[keep].rename(columns={"arm C: turned by": "turned by (arm C)"}
                               ).set_index("claim")

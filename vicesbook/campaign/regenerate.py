@@ -9,6 +9,7 @@ from vicesbook.campaign.findings import _Data, ablation, findings
 from vicesbook.campaign.plan import Plan, load_plan
 from vicesbook.campaign.report import findings_report, later_sections
 from vicesbook.campaign.rules import new_pass
+from vicesbook.campaign.sensitivity import claims_left
 from vicesbook.campaign.tables import TABLES_PROVENANCE, _provenance, _write_table, runs_table
 from vicesbook.experiments.rundir import atomic_write_text
 
@@ -21,6 +22,9 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     plan = plan or load_plan()
     new_pass(plan)  # the gates that read run directories read them afresh
     out, rows = {}, {}
+    # what each claim still waits for, counted before the runs are read: a run that ends
+    # meanwhile counts as to come, and no claim reads settled on verdicts that lack it
+    to_come = claims_left(plan) if "tranche2" in plan.data else None
     data = _Data(plan)  # one read of the curves and evaluations, for the tables and findings
     out["runs"] = _write_table(runs_table(plan), plan.root / "runs.csv", plan, rows)
     out["curves"] = _write_table(data.curves, plan.root / "curves.csv", plan, rows)
@@ -30,7 +34,7 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     out["findings_values"] = _write_table(values, plan.root / "findings_values.csv", plan, rows)
     ablated = ablation(plan, data)
     out["ablation"] = _write_table(ablated, plan.root / "ablation.csv", plan, rows)
-    sections, later = later_sections(plan, data, claims)
+    sections, later = later_sections(plan, data, claims, to_come)
     for name, table in later.items():
         out[name] = _write_table(table, plan.root / f"{name}.csv", plan, rows)
     out["findings_report"] = plan.root / "findings.md"

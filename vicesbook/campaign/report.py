@@ -163,11 +163,14 @@ def _per_seed_note(row, steps: bool = False) -> str:
     return " (" + ", ".join(f"s{k} {_report_number(v, steps)}" for k, v in per.items()) + ")"
 
 
-def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[list[str], dict]:
+def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame,
+                   to_come: dict | None = None) -> tuple[list[str], dict]:
     """Tranche 2's revised findings, arm C's sensitivity table and the re-analyses of tranche
     1, then the closing summary per claim, as report lines and their tables
     (``tranche2_findings``, ``tranche2_values``, ``sensitivity``, ``reanalysis``,
-    ``reanalysis_verdicts``, ``path_parking``, ``wiping_proofs``, ``tranche2_summary``)."""
+    ``reanalysis_verdicts``, ``path_parking``, ``wiping_proofs``, ``tranche2_summary``).
+    ``to_come``: :func:`vicesbook.campaign.sensitivity.claims_left`, counted before ``data``
+    was read (default: counted here)."""
     tables, lines, glance = {}, [], []
     if "tranche2" in plan.data:
         claims2, values2 = revised.revised_findings(plan, data)
@@ -177,7 +180,7 @@ def later_sections(plan: Plan, data: _Data, registered: pd.DataFrame) -> tuple[l
             tables["sensitivity"] = sensitivity.sensitivity_findings(plan, data)
             lines += sensitivity.report_lines(plan, tables["sensitivity"])
         tables["tranche2_summary"] = sensitivity.summary_table(
-            plan, registered, claims2, tables.get("sensitivity"))
+            plan, registered, claims2, tables.get("sensitivity"), to_come)
         glance = sensitivity.summary_lines(tables["tranche2_summary"])
     if plan.data.get("claims") and "tranche2" in plan.data:
         table = reanalysis.reanalysis_table(plan)

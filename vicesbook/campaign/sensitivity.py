@@ -27,6 +27,7 @@ from vicesbook.campaign.revised import (_phase, _value_cell, columns, condition_
 from vicesbook.campaign.rules import item_arm, register_gate
 
 _BOTH = {"holds", "fails"}
+_CHANGES = ("energy_change_abs", "success_change")  # phase 2 against the phase it continues
 
 
 def design(plan: Plan) -> dict:
@@ -116,11 +117,18 @@ def missing_runs(plan: Plan, claims: list[dict]) -> list[str]:
         for claim in claims:
             phases = {_phase(column, c.get("phase", claim["phase"]))
                       for c in _conditions(claim)} or {_phase(column, claim["phase"])}
-            for phase in sorted(phases):
+            reads = [(phase, _files(claim)) for phase in sorted(phases)]
+            # a change between phases (claim 2) reads the earlier phase's evaluation too
+            if any(c.get("statistic") in _CHANGES for c in _conditions(claim)):
+                later = _phase(column, "phase2")
+                earlier = plan.data.get(later, {}).get("from")
+                if earlier and earlier not in phases:
+                    reads.append((earlier, ["eval_panda.csv"]))
+            for phase, files in reads:
                 for seed in column["seeds"]:
                     for space in claim_spaces(claim):
                         run = f"{phase}/{claim['task']}/{space}/s{seed}"
-                        out += [f"{run}/{name}" for name in _files(claim)
+                        out += [f"{run}/{name}" for name in files
                                 if not os.path.exists(os.path.join(root, run, name))]
     memo[key] = list(dict.fromkeys(out))
     return list(memo[key])
@@ -354,21 +362,37 @@ def turned_by(table: pd.DataFrame | None, claim: int) -> str:
         else "none"
 
 
-def claim_left(plan: Plan, claim_id: int) -> int:
+def claim_left(plan: Plan, claim_id: int, items: dict | None = None) -> int:
     """How many runs and evaluations that claim ``claim_id`` reads, under either compared
     column, are still to come: the work items (:func:`_missing_item`) of its missing files that
-    are neither done nor skipped. 0: the claim's verdicts under both presets are final (a
-    skipped run, such as a phase 2 whose phase 1 never learned, never writes its files; a done
-    Panda evaluation from before the trace was recorded never will either)."""
+    are neither done nor skipped (a failed one counts until it is retried). 0: the claim's
+    verdicts under both presets are final (a skipped run, such as a phase 2 whose phase 1 never
+    learned, never writes its files; a done Panda evaluation from before the trace was recorded
+    never will either). ``items``: the plan's work items by id, where the caller asks for
+    several claims."""
     from vicesbook.campaign.plan import work_items
     from vicesbook.campaign.state import item_state
     missing = missing_runs(plan, _claims(plan, [claim_id]))
     if not missing:
         return 0
-    items = {it.id: it for it in work_items(plan)}
+    items = items if items is not None else {it.id: it for it in work_items(plan)}
     ids = dict.fromkeys(_missing_item(path) for path in missing)
     return sum(1 for i in ids if i in items
                and item_state(plan, items[i])[0] not in ("done", "skipped"))
+
+
+def claims_left(plan: Plan) -> dict[int, int] | None:
+    """:func:`claim_left` of every tranche-2 claim, or None where the plan names no two
+    columns to compare (``[tranche2.sensitivity] compare``). Count them before the runs are
+    read for the verdicts (:func:`vicesbook.campaign.regenerate.regenerate_tables` does): a
+    run that finishes in between then counts as still to come, and no claim reads settled on
+    verdicts that lack it."""
+    from vicesbook.campaign.plan import work_items
+    if len(design(plan).get("compare", [])) != 2:
+        return None
+    items = {it.id: it for it in work_items(plan)}
+    return {c["id"]: claim_left(plan, c["id"], items)
+            for c in plan.data.get("tranche2", {}).get("claims", [])}
 
 
 def _verdict_phrase(name: str, verdict: str, fails: bool) -> str:
@@ -380,7 +404,7 @@ def _verdict_phrase(name: str, verdict: str, fails: bool) -> str:
     if verdict == "inconclusive":
         return f"{name}'s seeds cannot tell (inconclusive)"
     if verdict == "insufficient data":
-        return f"{name} has too few seeds a space (insufficient data" + (
+        return f"{name} has too few seeds in a space (insufficient data" + (
             "; a condition fails)" if fails else ")")
     return f"{name}: {verdict}"
 
@@ -424,14 +448,17 @@ def reading(base: str, other: str, turned: str = "-", base_fails: bool = False,
 
 
 def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
-                  table: pd.DataFrame | None) -> pd.DataFrame:
+                  table: pd.DataFrame | None, to_come: dict | None = None) -> pd.DataFrame:
     """One row per claim: tranche 1's registered verdict, the revised verdict on every
     tranche-2 column, arm C's answer, the runs and evaluations still to come
     (:func:`claim_left`) and the reading (:func:`reading`), the table a reader
-    takes away (``tranche2_summary.csv``, findings.md's "at a glance")."""
+    takes away (``tranche2_summary.csv``, findings.md's "at a glance"). ``to_come``:
+    :func:`claims_left`, counted before ``revised`` was judged (default: counted now; "-"
+    where the plan compares no two columns)."""
     if registered is None or registered.empty:
         return pd.DataFrame()
     names = [c["name"] for c in columns(plan)]
+    to_come = to_come if to_come is not None else claims_left(plan)
     base, other = (design(plan).get("compare") or [None, None])[:2]
     rows = []
     for _, c in registered.iterrows():
@@ -445,10 +472,11 @@ def summary_table(plan: Plan, registered: pd.DataFrame, revised: pd.DataFrame,
         for n in names:
             row[n] = by_col.get(n, "-")
         row["arm C: turned by"] = turned_by(table, cid)
-        row["to come"] = claim_left(plan, cid)
+        left = (to_come or {}).get(cid)
+        row["to come"] = "-" if left is None else left
         row["reading"] = reading(by_col.get(base, "-"), by_col.get(other, "-"),
                                  row["arm C: turned by"], fails.get(base, False),
-                                 fails.get(other, False), row["to come"])
+                                 fails.get(other, False), left)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -478,4 +506,4 @@ register_gate("turns", turn_state, turn_prerequisite, forget_file_state)
 
 __all__ = ["design", "claim_spaces", "missing_runs", "forget_file_state", "examined", "turns",
            "turn_state", "turn_prerequisite", "sensitivity_findings", "report_lines",
-           "turned_by", "claim_left", "reading", "summary_table", "summary_lines"]
+           "turned_by", "claim_left", "claims_left", "reading", "summary_table", "summary_lines"]
