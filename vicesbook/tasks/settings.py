@@ -139,6 +139,18 @@ class DoorSettings(_Settings):
     (lineage: their run arguments' ``horizon``, which their ``PandaDoor`` takes as its
     ``horizon``, as path following and wiping do; added at the fourth registration of
     ``plan.toml``, before any lineage door run).
+
+    Where the lineage door still differs from the authors' code (read for tranche 2's audit;
+    kept, since the preset is registered and its runs were trained with it; each difference is
+    one control step or a few newtons): their ``reward`` reads the hinge angle and velocity and
+    the handle position that their previous observation stored (robosuite's step computes the
+    reward before the new observation), so one control step old, where ours reads the step's
+    end; their wrist sensor's raw reading includes the weight of the hand below it (its bias is
+    recorded at the first step, never subtracted), where ours is the net contact wrench; and
+    their arm-contact test counts a robot link touching anything (their door scene has a
+    table), where ours counts the arm's links touching the door, the only thing in our scene
+    (door code: ``PandaDoor.reward`` and ``_get_observation``; base env: ``_post_action`` and
+    ``_check_arm_contact``, in their 2019 robosuite fork).
     """
 
     start: str = "home"
