@@ -111,6 +111,13 @@ def main(args) -> int:
             raise ValueError("campaign item needs the work item id")
         print(f"{args.item}: {execute_item(plan, args.item, args.deadline)}")
         return 0
+    return _run(plan, args)
+
+
+def _run(plan, args) -> int:
+    """``campaign run``: the items until the deadline, the registered parking diagnostic of
+    every evaluated run not diagnosed yet (after the deadline; a failure of it is printed and
+    leaves the tables to be written), then the tables and the status."""
     if args.hours is None:
         raise ValueError("campaign run needs --hours")
     require_committed_code(args.allow_dirty)
@@ -119,7 +126,7 @@ def main(args) -> int:
                          snapshot_seconds=args.snapshot_seconds)
     from vicesbook.campaign.parking import parking_spec, run_parking
     from vicesbook.campaign.regenerate import regenerate_tables
-    if parking_spec(plan):  # every evaluated run not diagnosed yet, once (after the deadline)
+    if parking_spec(plan):
         try:
             print(f"parking diagnostic: {run_parking(plan)} run(s) diagnosed")
         except Exception as error:  # the tables come first: `campaign diagnose` retries it
