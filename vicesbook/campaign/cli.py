@@ -85,7 +85,7 @@ def main(args) -> int:
         from vicesbook.campaign.findings import _Data, ablation, findings
         from vicesbook.campaign.report import findings_report, later_sections
         from vicesbook.campaign.sensitivity import claims_left
-        to_come = claims_left(plan) if "tranche2" in plan.data else None  # before the runs
+        to_come = claims_left(plan)  # before the runs are read (None: no compared columns)
         data = _Data(plan)
         claims, values = findings(plan, data)
         print(findings_report(plan, claims, values, ablation(plan, data),

@@ -64,7 +64,7 @@ def load_findings(root: str | Path | None = None) -> Findings:
         from vicesbook.campaign.findings import _Data, findings
         from vicesbook.campaign.report import later_sections
         from vicesbook.campaign.sensitivity import claims_left
-        to_come = claims_left(plan) if "tranche2" in plan.data else None  # before the runs
+        to_come = claims_left(plan)  # before the runs are read (None: no compared columns)
         data = _Data(plan)
         claims, values = findings(plan, data)
         _, later = later_sections(plan, data, claims, to_come)

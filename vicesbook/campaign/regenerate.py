@@ -24,7 +24,7 @@ def regenerate_tables(plan: Plan | None = None) -> dict[str, Path]:
     out, rows = {}, {}
     # what each claim still waits for, counted before the runs are read: a run that ends
     # meanwhile counts as to come, and no claim reads settled on verdicts that lack it
-    to_come = claims_left(plan) if "tranche2" in plan.data else None
+    to_come = claims_left(plan)  # None where the plan compares no two columns
     data = _Data(plan)  # one read of the curves and evaluations, for the tables and findings
     out["runs"] = _write_table(runs_table(plan), plan.root / "runs.csv", plan, rows)
     out["curves"] = _write_table(data.curves, plan.root / "curves.csv", plan, rows)
