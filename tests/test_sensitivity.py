@@ -199,7 +199,8 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
     assert row["verdict"] == "insufficient data" and row["seeds"] == "0"
     assert not table.loc[(2, "sens_a"), "examined"]
     flat = table.reset_index()
-    assert turned_by(flat, 1) == "add-one runs not finished" and turned_by(flat, 2) == "-"
+    assert turned_by(flat, 1) == "add-one runs not finished" and turned_by(flat, 2) == \
+        "not examined (it does not turn)"
     # the closing summary: every column's verdict, arm C's answer, the reading
     registered = pd.DataFrame({"claim": [1, 2], "task": "toy_early_end",
                                "verdict": ["not reproduced", "reproduced"]})
@@ -210,7 +211,8 @@ def test_arm_c_waits_for_both_columns_then_runs_only_what_turns(tmp_path):
          "A": "reproduced", "B": "not reproduced", "arm C: turned by": "add-one runs not finished",
          "to come": 0, "reading": "reproduced only under paper_text"},
         {"claim": 2, "task": "toy_early_end", "tranche 1 (registered)": "reproduced",
-         "A": "reproduced", "B": "reproduced", "arm C: turned by": "-", "to come": 0,
+         "A": "reproduced", "B": "reproduced",
+         "arm C: turned by": "not examined (it does not turn)", "to come": 0,
          "reading": "reproduced under both presets"}]
     assert "| 1 | toy_early_end | not reproduced | reproduced | not reproduced | add-one runs " \
         "not finished | 0 | reproduced only under paper_text |" in summary_lines(summary)

@@ -349,12 +349,15 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
 def turned_by(table: pd.DataFrame | None, claim: int) -> str:
     """Arm C's answer for a claim (``table``: :func:`sensitivity_findings`): the add-one groups
     that give the second column's outcome; "none" once examined with every add-one run in and
-    no single group doing it; "add-one runs not finished"; "-" while it is not examined."""
+    no single group doing it; "add-one runs not finished"; "not examined (it does not turn)"
+    once both columns are settled and neither its verdict nor a condition turns between them
+    (arm C runs nothing for it); "-" while it is not examined and the columns are not
+    settled."""
     if table is None or table.empty or claim not in set(table["claim"]):
         return "-"
     rows = table[table["claim"] == claim]
     if not rows["examined"].astype(bool).any():
-        return "-"
+        return "not examined (it does not turn)" if rows["settled"].astype(bool).all() else "-"
     named = list(rows.loc[rows["turns"].astype(bool), "group"])
     if named:
         return ", ".join(named)
