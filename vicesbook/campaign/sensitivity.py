@@ -299,6 +299,10 @@ def _values_text(values: list[dict]) -> str:
     return " | ".join(parts)
 
 
+# a settled claim whose verdict and conditions agree between the columns: arm C runs nothing
+NOT_EXAMINED = "not examined (it does not turn)"
+
+
 def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
     """findings.md's arm-C section: per claim, each group's outcome beside the two presets'."""
     if table is None or table.empty:
@@ -324,7 +328,7 @@ def report_lines(plan: Plan, table: pd.DataFrame) -> list[str]:
                          "or evaluations of the two columns left); its add-one runs wait."
                          + (f" Already: {'; '.join(now)}." if now else ""))
             continue
-        state = "examined" if head["examined"] else "not examined (it does not turn)"
+        state = "examined" if head["examined"] else NOT_EXAMINED
         lines += ["", f"### Claim {cid} ({head['task']}): {state}", "",
                   f"- {first}: {head['base_verdict']} ({head['base_conditions']})",
                   f"- {second}: {head['other_verdict']} ({head['other_conditions']})"]
@@ -357,7 +361,7 @@ def turned_by(table: pd.DataFrame | None, claim: int) -> str:
         return "-"
     rows = table[table["claim"] == claim]
     if not rows["examined"].astype(bool).any():
-        return "not examined (it does not turn)" if rows["settled"].astype(bool).all() else "-"
+        return NOT_EXAMINED if rows["settled"].astype(bool).all() else "-"
     named = list(rows.loc[rows["turns"].astype(bool), "group"])
     if named:
         return ", ".join(named)
