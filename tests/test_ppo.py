@@ -151,10 +151,42 @@ def test_an_old_wiping_checkpoint_keeps_the_force_penalty_it_was_trained_with():
     assert upgrade_checkpoint(new)["env_spec"]["options"] == {"force_penalty": "lineage"}
     door = {"env_spec": {"task": "door", "options": {}}}
     assert upgrade_checkpoint(door)["env_spec"]["options"] == {}
+    # written by today's code (format 2), or naming task settings (which came after the
+    # option): the options are what they say, today's defaults filling in the rest
+    today = {"format": 2, "env_spec": {"task": "wiping", "options": {"observation": "image"}}}
+    assert upgrade_checkpoint(today)["env_spec"]["options"] == {"observation": "image"}
+    preset = {"env_spec": {"task": "wiping", "options": {"settings": "lineage"}}}
+    assert upgrade_checkpoint(preset)["env_spec"]["options"] == {"settings": "lineage"}
     ckpt = ("data/campaign/superseded/phase1/wiping/vices/s0_force_excess/checkpoint.pt")
     from pathlib import Path
     path = Path(__file__).resolve().parents[1] / ckpt
     assert load_policy(path).env_spec["options"]["force_penalty"] == "excess"
+
+
+@pytest.mark.parametrize("options", [{"settings": "lineage", "observation": "image"},
+                                     {"observation": "image"}], ids=["lineage", "paper_text"])
+def test_a_wiping_run_without_a_force_penalty_option_resumes_and_loads_as_trained(tmp_path,
+                                                                                   options):
+    """A wiping run that leaves ``force_penalty`` to its settings (lineage: the option is not
+    allowed) or to today's default (paper_text: ``lineage``) is resumed, and evaluated, with the
+    options it was trained with: LEGACY_TASK_DEFAULTS' ``excess`` is for checkpoints written
+    before the option existed (the lineage wiping proof failed on resume when it was applied to
+    its own checkpoint)."""
+    from vicesbook.experiments.rundir import CHECKPOINT_FORMAT
+
+    ppo = {"num_envs": 1, "rollout_steps": 8, "epochs": 1, "minibatches": 1}
+    kw = dict(task_options=options, ppo_options=ppo, workers=0, show_progress=False, seed=0,
+              steps=16)
+    part = train("wiping", out=tmp_path / "w", stop_after_iterations=1, **kw)
+    assert len(part) == 1 and not (tmp_path / "w" / "done.json").exists()
+    ckpt = load_checkpoint(tmp_path / "w" / "checkpoint.pt")
+    assert ckpt["format"] == CHECKPOINT_FORMAT
+    assert ckpt["env_spec"]["options"] == {**options, "profile": "paper"}
+    resumed = train("wiping", out=tmp_path / "w", resume=True, **kw)
+    assert len(resumed) == 2 and (tmp_path / "w" / "done.json").exists()
+    policy = load_policy(tmp_path / "w" / "checkpoint.pt")
+    assert policy.env_spec["options"] == {**options, "profile": "paper"}
+    assert "force_penalty" not in policy.env_spec["options"]
 
 
 def test_resume_reproduces_the_uninterrupted_table(tmp_path):

@@ -94,9 +94,15 @@ def load_checkpoint(path: str | Path) -> dict:
     return upgrade_checkpoint(ckpt)
 
 
-# Task options whose default changed: what a checkpoint that does not name the option was
-# trained with (its resume, branch and evaluation then keep that meaning).
+# Task options whose default changed: what a checkpoint written before the option existed, and
+# not naming it, was trained with (its resume, branch and evaluation then keep that meaning).
 LEGACY_TASK_DEFAULTS = {"wiping": {"force_penalty": "excess"}}  # the default before the option existed
+# The checkpoint format :func:`vicesbook.experiments.train.train` writes (``ckpt["format"]``).
+# Format 1 (no ``format`` key) is every checkpoint written before 2026-12-25; from format 2 on, a
+# checkpoint's options mean what today's defaults make of them, and LEGACY_TASK_DEFAULTS no
+# longer apply. A format-1 checkpoint whose options name task ``settings`` is not legacy either:
+# settings came after the last legacy default's option (2026-12-19 against 2026-12-14).
+CHECKPOINT_FORMAT = 2
 
 
 # metrics.csv columns renamed since: the old name -> the name written now, for the same numbers
@@ -109,18 +115,27 @@ RENAMED_EVALUATION_COLUMNS = {"force_mean": "force_mean_all"}
 
 
 def upgrade_checkpoint(ckpt: dict) -> dict:
-    """Fill in the options an older checkpoint left to defaults that have changed since
-    (``LEGACY_TASK_DEFAULTS``), so that it keeps the task it was trained on; and give its
-    metrics rows today's column names (``RENAMED_METRICS``), so that a resumed run's table has
-    one column per meter."""
+    """Fill in the options a checkpoint written before they existed left to defaults that have
+    changed since (``LEGACY_TASK_DEFAULTS``; see ``CHECKPOINT_FORMAT`` for which checkpoints
+    those are), so that it keeps the task it was trained on; and give its metrics rows today's
+    column names (``RENAMED_METRICS``), so that a resumed run's table has one column per meter.
+    A checkpoint written by today's code comes back with the options it was saved with: its
+    resume compares them with the run's own, unchanged."""
     spec = ckpt["env_spec"]
-    legacy = LEGACY_TASK_DEFAULTS.get(spec.get("task"), {})
+    legacy = LEGACY_TASK_DEFAULTS.get(spec.get("task"), {}) if is_legacy_checkpoint(ckpt) else {}
     missing = {k: v for k, v in legacy.items() if k not in spec.get("options", {})}
     if missing:
         ckpt["env_spec"] = {**spec, "options": {**spec.get("options", {}), **missing}}
     if ckpt.get("rows"):
         ckpt["rows"] = [upgrade_metrics_row(row) for row in ckpt["rows"]]
     return ckpt
+
+
+def is_legacy_checkpoint(ckpt: dict) -> bool:
+    """Whether ``ckpt`` was written before the options of ``LEGACY_TASK_DEFAULTS`` existed."""
+    if ckpt.get("format", 1) >= CHECKPOINT_FORMAT:
+        return False
+    return "settings" not in ckpt["env_spec"].get("options", {})
 
 
 def upgrade_metrics_row(row: dict) -> dict:

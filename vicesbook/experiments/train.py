@@ -42,8 +42,8 @@ import torch
 from tqdm.auto import tqdm
 
 from vicesbook.experiments.provenance import code_version, portable_path, software
-from vicesbook.experiments.rundir import (atomic_torch_save, atomic_write_bytes, ensure_writable,
-                                          load_checkpoint, lock_run, read_json)
+from vicesbook.experiments.rundir import (CHECKPOINT_FORMAT, atomic_torch_save, atomic_write_bytes,
+                                          ensure_writable, load_checkpoint, lock_run, read_json)
 from vicesbook.rl.ppo import PPO, PPOConfig
 from vicesbook.rl.workers import EnvSpec, VecEnv
 from vicesbook.tasks.settings import SETTINGS_CLASSES, resolve_settings
@@ -204,7 +204,7 @@ def _run_meta(spec, config, ckpt) -> dict:
 
 def _checkpoint(spec, config, learner, rows, env, meta) -> dict:
     """The checkpoint after an iteration: the learner's state and the rows so far."""
-    state = {"env_spec": spec.to_dict(), "ppo_config": asdict(config),
+    state = {"format": CHECKPOINT_FORMAT, "env_spec": spec.to_dict(), "ppo_config": asdict(config),
              "learner": learner.state_dict(), "rows": rows, "obs_dim": env.obs_dim,
              "act_dim": env.act_dim, "image_shape": env.image_shape,
              "code_version": meta["code_version"]}
@@ -293,7 +293,8 @@ def branch(source: str | Path, out: str | Path, task_options: dict | None = None
     rows = ckpt["rows"]
     if steps is not None:
         cfg["total_steps"] = int(steps)
-    ckpt = {**ckpt, "env_spec": spec, "ppo_config": cfg, "rows": [],
+    # the source's options were upgraded on loading (LEGACY_TASK_DEFAULTS): they are complete
+    ckpt = {**ckpt, "format": CHECKPOINT_FORMAT, "env_spec": spec, "ppo_config": cfg, "rows": [],
             "branched_from": {"checkpoint": portable_path(source), "iteration": done,
                               "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
                               "code_version": ckpt.get("code_version")}}
